@@ -346,3 +346,34 @@ impl Process for LinearProcess {
         Some(self)
     }
 }
+
+/// Integrate `x' = f(x, u)` with `u` held, over `duration`, by classical RK4 in equal steps of
+/// at most `max_step` (the one-step map of a sampled model, METHODS 19.1).
+pub fn integrate_held(p: &dyn Process, x: &mut [f64], u: f64, duration: f64, max_step: f64) {
+    let n = x.len();
+    if duration <= 0.0 {
+        return;
+    }
+    let steps = (duration / max_step).ceil().max(1.0) as usize;
+    let h = duration / steps as f64;
+    let (mut k1, mut k2, mut k3, mut k4) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let mut tmp = vec![0.0; n];
+    for _ in 0..steps {
+        p.rhs(x, u, &mut k1);
+        for i in 0..n {
+            tmp[i] = x[i] + 0.5 * h * k1[i];
+        }
+        p.rhs(&tmp, u, &mut k2);
+        for i in 0..n {
+            tmp[i] = x[i] + 0.5 * h * k2[i];
+        }
+        p.rhs(&tmp, u, &mut k3);
+        for i in 0..n {
+            tmp[i] = x[i] + h * k3[i];
+        }
+        p.rhs(&tmp, u, &mut k4);
+        for i in 0..n {
+            x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+}
