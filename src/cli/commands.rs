@@ -789,6 +789,11 @@ fn run_cmd(
     shard: Option<&str>,
 ) -> Result<ExitCode> {
     use std::io::IsTerminal;
+    if let Ok(text) = std::fs::read_to_string(problem) {
+        if loopstudio::studio::scenario::is_scenario_file(&text) {
+            return scenario_run(problem, &text, out, threads);
+        }
+    }
     let p = loopstudio::studio::load_problem(problem)?;
     let shard = match shard {
         None => None,
@@ -840,6 +845,51 @@ fn run_cmd(
         out.display()
     );
     Ok(if s.failed_rows > 0 {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// `run` on a scenario problem (a `[process]` table): every controller through the scenario.
+fn scenario_run(
+    problem: &std::path::Path,
+    text: &str,
+    out: Option<std::path::PathBuf>,
+    threads: Option<usize>,
+) -> Result<ExitCode> {
+    use loopstudio::studio::scenario::{parse_scenario, run_scenario};
+    let dir = problem.parent().unwrap_or(std::path::Path::new("."));
+    let p = parse_scenario(&problem.display().to_string(), text, dir)?;
+    let out = out.unwrap_or_else(|| std::path::PathBuf::from("reports").join(&p.name));
+    let t0 = std::time::Instant::now();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .build()
+        .map_err(|e| anyhow!("--threads: {e}"))?;
+    let results = pool.install(|| run_scenario(&p))?;
+    loopstudio::report::scenario::write_scenario_report(&out, &p, &results)?;
+    let bad = results.iter().filter(|r| r.status != "ok").count();
+    for r in &results {
+        errln!(
+            "  {:<48} {:<9} IAE {}{}",
+            r.label,
+            r.status,
+            r.iae.map_or("-".into(), |v| format!("{v:.4}")),
+            r.reason
+                .as_deref()
+                .map_or(String::new(), |m| format!("  ({m})"))
+        );
+    }
+    errln!(
+        "{}: {} controllers, {} failed or diverged, {:.2} s -> {}",
+        p.name,
+        results.len(),
+        bad,
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(if bad > 0 {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS

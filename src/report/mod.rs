@@ -5,6 +5,7 @@
 //! run never leaves a half-written file. Charts never recompute metrics.
 
 pub mod charts;
+pub mod scenario;
 pub mod study;
 
 use crate::analysis::{OpenLoop, StepInput};
@@ -49,7 +50,7 @@ pub fn write_atomic(path: &Path, text: &[u8]) -> Result<(), ReportError> {
     r.map_err(io)
 }
 
-fn num(x: Option<f64>) -> String {
+pub(crate) fn num(x: Option<f64>) -> String {
     match x {
         Some(v) if v.is_finite() => format!("{}", crate::controller::round_sig(v)),
         _ => String::new(),
@@ -450,7 +451,7 @@ fn table_metrics(row: &Row) -> [String; 10] {
     .map(short)
 }
 
-fn html_escape(s: &str) -> String {
+pub(crate) fn html_escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -899,7 +900,7 @@ fn sweep_charts(
 }
 
 /// Write one chart (SVG and PNG), naming the file in the error.
-fn chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
+pub(crate) fn chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
     write_line_chart(path, c).map_err(|m| ReportError::Chart {
         path: path.display().to_string(),
         message: m,

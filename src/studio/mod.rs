@@ -8,6 +8,7 @@
 
 pub mod eval;
 pub mod problem;
+pub mod scenario;
 
 use crate::report::{write_atomic, write_report, ReportError};
 use eval::{evaluate_case, CaseResult};

@@ -10,6 +10,7 @@ mod ident_reference;
 mod ident_validation;
 mod nlcontrol;
 mod properties;
+mod scenario;
 mod sim_reference;
 mod spec_round_trip;
 mod studio;

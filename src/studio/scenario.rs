@@ -1,0 +1,757 @@
+//! Scenario problems: a list of controllers run on one process (linear or nonlinear) through a
+//! schedule of set-point and load changes with measurement noise, scored side by side: the
+//! studio's controller benchmark (issue 11, METHODS 18.3 and 19.4).
+//!
+//! ```toml
+//! [meta]
+//! name = "tank-benchmark"
+//! [process]
+//! model = "tank"                        # tank | cstr-a | cstr-b, or file = "processes/x.toml"
+//! # params = { c = 1.2 }                # parameter overrides of a process file
+//! [[tasks]]
+//! kind = "scenario"
+//! ts = 0.05                             # controller sample period
+//! duration = 120.0
+//! setpoints = "0:1,1:3,41:1"            # t:value pairs; the first value is the start
+//! load = "step:t=81,size=0.2"           # at the plant input, in the units of u
+//! noise = 0.0                           # measurement noise (standard deviation)
+//! u_limits = [0.0, 3.0]
+//! range = [0.25, 4.0]                   # operating range of the output (scheduling)
+//! design_at = 1.0                       # operating point of the fixed linear designs
+//! controllers = ["local-imc:lambda=1,structure=pi", "nonlinear-pid:lambda=1",
+//!                "nonlinear-imc:lambda=1", "rule:simc", "pid:kc=1,ti=2"]
+//! ```
+//!
+//! The run starts at the equilibrium whose output is the first set point. Metrics per
+//! controller (all on the sample grid, `e = r - y` with the measured `y`): IAE and ISE over the
+//! run; the total variation of `u`; samples whose `u` left the limits; per set-point change the
+//! settling time into `settle_band` times the step and staying there until the next change;
+//! per load change the peak deviation `max |r - y|` until the next change. A controller that
+//! cannot be built on this process, or whose loop diverges, is an outcome with its reason.
+
+use crate::controller::sampled::{sampled, Control};
+use crate::controller::Controller;
+use crate::design::rules::{tune, Rule, Structure, TuneOptions, TuneOutcome};
+use crate::model::Plant;
+use crate::nlcontrol::{
+    design_gain_schedule, GainDesign, NonlinearImc, NonlinearImcSettings, NonlinearPid, Scheduling,
+};
+use crate::process::manifold::{equilibrium_at, trace_manifold};
+use crate::process::{linearize, Cstr, LevelTank, OdeProcess, Process};
+use crate::sim::engine::{simulate_loop, LoopSettings, Scenario, Schedule, Trace};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+/// A scenario-problem error (the message names the field and the value).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {message}")]
+pub struct ScenarioError {
+    pub file: String,
+    pub message: String,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawMeta {
+    name: String,
+    description: Option<String>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawProcess {
+    model: Option<String>,
+    file: Option<String>,
+    params: Option<BTreeMap<String, f64>>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawScenarioTask {
+    kind: String,
+    ts: f64,
+    duration: f64,
+    setpoints: String,
+    load: Option<String>,
+    noise: Option<f64>,
+    seed: Option<u64>,
+    u_limits: Option<(f64, f64)>,
+    range: (f64, f64),
+    design_at: Option<f64>,
+    settle_band: Option<f64>,
+    controllers: Vec<String>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawReportSettings {
+    charts: Option<bool>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawScenarioProblem {
+    meta: RawMeta,
+    process: RawProcess,
+    tasks: Vec<RawScenarioTask>,
+    report: Option<RawReportSettings>,
+}
+
+/// How one controller of a scenario is made.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum ControllerEntry {
+    /// A fixed controller SPEC (`pid:...`, `pi:...`, `tf:...`).
+    Fixed { spec: String },
+    /// A tuning rule applied to the local model at `design_at`.
+    Rule { rule: String, pid: bool },
+    /// The desired-response (METHODS 14) design on the local model at `design_at`.
+    LocalImc { lambda: f64, pid: bool },
+    /// The scheduled PID of METHODS 18.1.
+    NonlinearPid {
+        lambda: f64,
+        pid: bool,
+        scheduling: Scheduling,
+    },
+    /// The nonlinear IMC of METHODS 18.2.
+    NonlinearImc { lambda: f64 },
+}
+
+/// A resolved scenario task.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ScenarioTask {
+    pub ts: f64,
+    pub duration: f64,
+    pub setpoint: Schedule,
+    pub load: Schedule,
+    pub noise: f64,
+    pub seed: u64,
+    pub u_limits: Option<(f64, f64)>,
+    pub range: (f64, f64),
+    pub design_at: f64,
+    pub settle_band: f64,
+    /// `(label as written, entry)`.
+    pub controllers: Vec<(String, ControllerEntry)>,
+}
+
+/// A resolved scenario problem.
+pub struct ScenarioProblem {
+    pub name: String,
+    pub description: String,
+    pub process_label: String,
+    pub process: Arc<dyn Process>,
+    pub task: ScenarioTask,
+    pub charts: bool,
+}
+
+/// Whether a problem file is a scenario problem (it has a `[process]` table).
+pub fn is_scenario_file(text: &str) -> bool {
+    text.parse::<toml::Table>()
+        .map(|t| t.contains_key("process"))
+        .unwrap_or(false)
+}
+
+fn kv(spec: &str, body: &str) -> Result<Vec<(String, String)>, String> {
+    body.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|item| {
+            item.split_once('=')
+                .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+                .ok_or_else(|| format!("controller '{spec}': '{item}' is not KEY=VALUE"))
+        })
+        .collect()
+}
+
+fn num_of(spec: &str, k: &str, v: &str) -> Result<f64, String> {
+    let x: f64 = v
+        .parse()
+        .map_err(|_| format!("controller '{spec}': {k} = '{v}' is not a number"))?;
+    if !(x > 0.0 && x.is_finite()) {
+        return Err(format!(
+            "controller '{spec}': {k} = {x} must be > 0 and finite"
+        ));
+    }
+    Ok(x)
+}
+
+fn structure_of(spec: &str, v: &str) -> Result<bool, String> {
+    match v {
+        "pi" => Ok(false),
+        "pid" => Ok(true),
+        o => Err(format!(
+            "controller '{spec}': structure = '{o}' (expected pi or pid)"
+        )),
+    }
+}
+
+/// Parse one controller entry of a scenario task.
+pub fn parse_entry(spec: &str) -> Result<ControllerEntry, String> {
+    let (head, body) = spec.split_once(':').unwrap_or((spec, ""));
+    let mut lambda = None;
+    let mut pid = true;
+    let mut scheduling = None;
+    let allowed: &[&str] = match head {
+        "rule" => {
+            let rule = body.split(',').next().unwrap_or("").trim();
+            Rule::parse(rule)
+                .ok_or_else(|| format!("controller '{spec}': unknown rule '{rule}'"))?;
+            let pid = match body.split_once(',') {
+                Some((_, rest)) => match kv(spec, rest)?.as_slice() {
+                    [(k, v)] if k == "structure" => structure_of(spec, v)?,
+                    [] => true,
+                    _ => {
+                        return Err(format!(
+                            "controller '{spec}': only structure=pi|pid after the rule"
+                        ))
+                    }
+                },
+                None => true,
+            };
+            return Ok(ControllerEntry::Rule {
+                rule: rule.to_string(),
+                pid,
+            });
+        }
+        "local-imc" | "nonlinear-imc" => &["lambda", "structure"],
+        "nonlinear-pid" => &["lambda", "structure", "scheduling", "tau"],
+        _ => {
+            Controller::parse(spec).map_err(|e| format!("controller '{spec}': {e}"))?;
+            return Ok(ControllerEntry::Fixed {
+                spec: spec.to_string(),
+            });
+        }
+    };
+    let mut tau = None;
+    for (k, v) in kv(spec, body)? {
+        match k.as_str() {
+            k if !allowed.contains(&k) => {
+                return Err(format!(
+                    "controller '{spec}': key '{k}' does not belong to {head} (allowed: {})",
+                    allowed.join(", ")
+                ))
+            }
+            "lambda" => lambda = Some(num_of(spec, "lambda", &v)?),
+            "tau" => tau = Some(num_of(spec, "tau", &v)?),
+            "structure" => pid = structure_of(spec, &v)?,
+            _ => scheduling = Some(v),
+        }
+    }
+    let lambda = lambda.ok_or_else(|| format!("controller '{spec}': needs lambda=..."))?;
+    Ok(match head {
+        "local-imc" => ControllerEntry::LocalImc { lambda, pid },
+        "nonlinear-imc" => ControllerEntry::NonlinearImc { lambda },
+        _ => ControllerEntry::NonlinearPid {
+            lambda,
+            pid,
+            scheduling: match scheduling.as_deref() {
+                None | Some("filtered") => Scheduling::FilteredOutput {
+                    tau: tau.unwrap_or(lambda / 2.0),
+                },
+                Some("output") => Scheduling::Output,
+                Some("setpoint") => Scheduling::Setpoint,
+                Some(o) => {
+                    return Err(format!(
+                        "controller '{spec}': scheduling = '{o}' (expected filtered, output or setpoint)"
+                    ))
+                }
+            },
+        },
+    })
+}
+
+/// `"t:v,t:v,..."`: the first value is the start.
+pub fn parse_setpoints(s: &str) -> Result<Schedule, String> {
+    let mut steps = Vec::new();
+    for item in s.split(',').map(str::trim).filter(|x| !x.is_empty()) {
+        let (t, v) = item
+            .split_once(':')
+            .ok_or_else(|| format!("setpoints '{s}': '{item}' is not T:VALUE"))?;
+        let t: f64 = t
+            .trim()
+            .parse()
+            .map_err(|_| format!("setpoints '{s}': time '{t}' is not a number"))?;
+        let v: f64 = v
+            .trim()
+            .parse()
+            .map_err(|_| format!("setpoints '{s}': value '{v}' is not a number"))?;
+        if !(t.is_finite() && v.is_finite() && t >= 0.0) {
+            return Err(format!(
+                "setpoints '{s}': '{item}' needs a finite time >= 0 and value"
+            ));
+        }
+        if steps.last().is_some_and(|&(tp, _)| t <= tp) {
+            return Err(format!("setpoints '{s}': times must increase ('{item}')"));
+        }
+        steps.push((t, v));
+    }
+    let Some(&(_, first)) = steps.first() else {
+        return Err(format!("setpoints '{s}': at least one T:VALUE"));
+    };
+    Ok(Schedule {
+        initial: first,
+        steps: steps.into_iter().skip(1).collect(),
+        ramps: vec![],
+    })
+}
+
+/// `"step:t=..,size=.."`.
+pub fn parse_load(s: &str) -> Result<Schedule, String> {
+    let body = s
+        .strip_prefix("step:")
+        .ok_or_else(|| format!("load '{s}': expected step:t=T,size=S"))?;
+    let (mut t, mut size) = (None, None);
+    for (k, v) in kv(s, body)? {
+        let x: f64 = v
+            .parse()
+            .map_err(|_| format!("load '{s}': {k} = '{v}' is not a number"))?;
+        if !x.is_finite() {
+            return Err(format!("load '{s}': {k} must be finite"));
+        }
+        match k.as_str() {
+            "t" => t = Some(x),
+            "size" => size = Some(x),
+            o => return Err(format!("load '{s}': unknown key '{o}' (t, size)")),
+        }
+    }
+    match (t, size) {
+        (Some(t), Some(size)) if t >= 0.0 => Ok(Schedule::step(t, size, 0.0)),
+        _ => Err(format!("load '{s}': needs t >= 0 and size")),
+    }
+}
+
+fn resolve_process(raw: &RawProcess, dir: &Path) -> Result<(String, Arc<dyn Process>), String> {
+    let params: Vec<(String, f64)> = raw.params.clone().unwrap_or_default().into_iter().collect();
+    match (&raw.model, &raw.file) {
+        (Some(m), None) => {
+            if !params.is_empty() {
+                return Err(format!(
+                    "[process] params: a bundled model ({m}) takes no overrides here; write a process file"
+                ));
+            }
+            let p: Arc<dyn Process> = match m.as_str() {
+                "tank" => Arc::new(LevelTank::default()),
+                "cstr-a" => Arc::new(Cstr::set_a()),
+                "cstr-b" => Arc::new(Cstr::set_b()),
+                o => {
+                    return Err(format!(
+                        "[process] model = '{o}' (expected tank, cstr-a, cstr-b)"
+                    ))
+                }
+            };
+            Ok((m.clone(), p))
+        }
+        (None, Some(f)) => {
+            let path = dir.join(f);
+            let p = OdeProcess::load(&path, &params).map_err(|e| format!("[process] file: {e}"))?;
+            Ok((f.clone(), Arc::new(p)))
+        }
+        _ => Err("[process]: give exactly one of model = \"...\" or file = \"...\"".into()),
+    }
+}
+
+fn resolve_task(t: RawScenarioTask) -> Result<ScenarioTask, String> {
+    if t.kind != "scenario" {
+        return Err(format!(
+            "[[tasks]] kind = '{}': a problem with [process] takes scenario tasks",
+            t.kind
+        ));
+    }
+    for (f, v) in [("ts", t.ts), ("duration", t.duration)] {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(format!("[[tasks]] {f} = {v}: must be > 0 and finite"));
+        }
+    }
+    let noise = t.noise.unwrap_or(0.0);
+    if !(noise >= 0.0 && noise.is_finite()) {
+        return Err(format!(
+            "[[tasks]] noise = {noise}: must be >= 0 and finite"
+        ));
+    }
+    if let Some((a, b)) = t.u_limits {
+        if a.partial_cmp(&b) != Some(std::cmp::Ordering::Less) {
+            return Err(format!("[[tasks]] u_limits = [{a}, {b}]: needs min < max"));
+        }
+    }
+    let (lo, hi) = t.range;
+    if !(lo < hi && lo.is_finite() && hi.is_finite()) {
+        return Err(format!(
+            "[[tasks]] range = [{lo}, {hi}]: needs finite lo < hi"
+        ));
+    }
+    let band = t.settle_band.unwrap_or(0.02);
+    if !(band > 0.0 && band < 1.0) {
+        return Err(format!("[[tasks]] settle_band = {band}: must be in (0, 1)"));
+    }
+    if t.controllers.is_empty() {
+        return Err("[[tasks]] controllers: at least one".into());
+    }
+    let setpoint = parse_setpoints(&t.setpoints)?;
+    let controllers = t
+        .controllers
+        .iter()
+        .map(|s| parse_entry(s).map(|e| (s.clone(), e)))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(ScenarioTask {
+        ts: t.ts,
+        duration: t.duration,
+        design_at: t.design_at.unwrap_or(setpoint.initial),
+        load: t
+            .load
+            .as_deref()
+            .map(parse_load)
+            .transpose()?
+            .unwrap_or_default(),
+        setpoint,
+        noise,
+        seed: t.seed.unwrap_or(1),
+        u_limits: t.u_limits,
+        range: t.range,
+        settle_band: band,
+        controllers,
+    })
+}
+
+/// Parse a scenario problem (`dir` resolves a process file).
+pub fn parse_scenario(
+    file: &str,
+    text: &str,
+    dir: &Path,
+) -> Result<ScenarioProblem, ScenarioError> {
+    let err = |message: String| ScenarioError {
+        file: file.to_string(),
+        message,
+    };
+    let raw: RawScenarioProblem = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+    let (process_label, process) = resolve_process(&raw.process, dir).map_err(err)?;
+    let mut tasks = raw.tasks.into_iter();
+    let (Some(task), None) = (tasks.next(), tasks.next()) else {
+        return Err(err(
+            "a scenario problem has exactly one [[tasks]] of kind = \"scenario\"".into(),
+        ));
+    };
+    Ok(ScenarioProblem {
+        name: raw.meta.name,
+        description: raw.meta.description.unwrap_or_default(),
+        process_label,
+        process,
+        task: resolve_task(task).map_err(err)?,
+        charts: raw.report.and_then(|r| r.charts).unwrap_or(true),
+    })
+}
+
+/// One controller's run and its scores.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ScenarioResult {
+    pub label: String,
+    pub entry: ControllerEntry,
+    /// `ok`, `diverged` or `failed`.
+    pub status: String,
+    pub reason: Option<String>,
+    pub iae: Option<f64>,
+    pub ise: Option<f64>,
+    pub total_variation_u: Option<f64>,
+    pub constraint_violations: usize,
+    pub saturated_samples: usize,
+    pub fallbacks: usize,
+    /// `(t of the change, settling time or None)` per set-point change.
+    pub settling_times: Vec<(f64, Option<f64>)>,
+    /// `(t of the change, max |r - y| until the next change)` per load change.
+    pub peak_deviations: Vec<(f64, f64)>,
+    #[serde(skip)]
+    pub trace: Option<Trace>,
+}
+
+/// The local model at output `sigma`, with the equilibrium.
+fn local_at(
+    p: &dyn Process,
+    sigma: f64,
+    range: (f64, f64),
+) -> Result<(Vec<f64>, f64, Plant), String> {
+    let m = trace_manifold(p, range.0.min(sigma), range.1.max(sigma), 100)
+        .map_err(|e| e.to_string())?;
+    let near = m
+        .points
+        .iter()
+        .min_by(|a, b| (a.y - sigma).abs().total_cmp(&(b.y - sigma).abs()))
+        .ok_or("empty manifold")?;
+    let (x, u) = equilibrium_at(p, sigma, &near.x, near.u).map_err(|e| e.to_string())?;
+    let g = linearize(p, &x, u).plant().map_err(|e| e.to_string())?;
+    Ok((x, u, g))
+}
+
+fn with_limits(mut c: Controller, limits: Option<(f64, f64)>) -> Controller {
+    if let Controller::Pid(p) = &mut c {
+        if p.limits.is_none() {
+            p.limits = limits;
+        }
+    }
+    c
+}
+
+fn build(p: &ScenarioProblem, e: &ControllerEntry) -> Result<Box<dyn Control>, String> {
+    let t = &p.task;
+    let proc = p.process.as_ref();
+    let not_sampled =
+        || "the controller has no sampled realisation (a pure derivative?)".to_string();
+    match e {
+        ControllerEntry::Fixed { spec } => {
+            let c = with_limits(
+                Controller::parse(spec).map_err(|e| e.to_string())?,
+                t.u_limits,
+            );
+            sampled(&c, t.ts).ok_or_else(not_sampled)
+        }
+        ControllerEntry::Rule { rule, pid } => {
+            let (_, _, g) = local_at(proc, t.design_at, t.range)?;
+            let rule = Rule::parse(rule).ok_or("unknown rule")?;
+            let o = TuneOptions {
+                structure: if *pid { Structure::Pid } else { Structure::Pi },
+                ..TuneOptions::default()
+            };
+            match tune(&g, rule, &o).map_err(|e| e.to_string())? {
+                TuneOutcome::Tuned(tn) => {
+                    let c = with_limits(Controller::Pid(tn.pid.clone()), t.u_limits);
+                    sampled(&c, t.ts).ok_or_else(not_sampled)
+                }
+                TuneOutcome::NotApplicable { reason, .. } => Err(reason),
+            }
+        }
+        ControllerEntry::LocalImc { lambda, pid } => {
+            let (_, _, g) = local_at(proc, t.design_at, t.range)?;
+            let (kp, ki, kd) = GainDesign::Imc {
+                lambda: *lambda,
+                pid: *pid,
+            }
+            .gains(&g)?;
+            let mut c = crate::controller::Pid::ideal(kp, kp / ki, kd / kp, 10.0)
+                .map_err(|e| e.to_string())?;
+            c.limits = t.u_limits;
+            sampled(&Controller::Pid(c), t.ts).ok_or_else(not_sampled)
+        }
+        ControllerEntry::NonlinearPid {
+            lambda,
+            pid,
+            scheduling,
+        } => {
+            let s = design_gain_schedule(
+                proc,
+                t.range.0,
+                t.range.1,
+                21,
+                &GainDesign::Imc {
+                    lambda: *lambda,
+                    pid: *pid,
+                },
+            )
+            .map_err(|e| e.to_string())?;
+            Ok(Box::new(
+                NonlinearPid::new(s, *scheduling, t.ts, t.u_limits).map_err(|e| e.to_string())?,
+            ))
+        }
+        ControllerEntry::NonlinearImc { lambda } => Ok(Box::new(
+            NonlinearImc::new(
+                Arc::clone(&p.process),
+                NonlinearImcSettings {
+                    lambda: *lambda,
+                    ts: t.ts,
+                    range: t.range,
+                    limits: t.u_limits,
+                    scheduling: None,
+                    max_step: None,
+                },
+            )
+            .map_err(|e| e.to_string())?,
+        )),
+    }
+}
+
+/// The scores of one run (see the module doc).
+struct Scores {
+    iae: f64,
+    ise: f64,
+    tv: f64,
+    violations: usize,
+    settling: Vec<(f64, Option<f64>)>,
+    peaks: Vec<(f64, f64)>,
+}
+
+fn score(t: &ScenarioTask, tr: &Trace) -> Scores {
+    let (mut iae, mut ise, mut tv) = (0.0, 0.0, 0.0);
+    for k in 0..tr.t.len() {
+        let e = tr.r[k] - tr.y[k];
+        iae += t.ts * e.abs();
+        ise += t.ts * e * e;
+        if k > 0 {
+            tv += (tr.u[k] - tr.u[k - 1]).abs();
+        }
+    }
+    let violations = match t.u_limits {
+        Some((lo, hi)) => {
+            tr.u.iter()
+                .filter(|u| **u < lo - 1e-9 || **u > hi + 1e-9)
+                .count()
+        }
+        None => 0,
+    };
+    let mut events: Vec<f64> = t
+        .setpoint
+        .steps
+        .iter()
+        .chain(&t.load.steps)
+        .map(|s| s.0)
+        .collect();
+    events.push(t.duration);
+    events.sort_by(f64::total_cmp);
+    let next_after = |t0: f64| {
+        events
+            .iter()
+            .copied()
+            .find(|&e| e > t0)
+            .unwrap_or(t.duration)
+    };
+    let mut settling = Vec::new();
+    let mut prev = t.setpoint.initial;
+    for &(t0, r) in &t.setpoint.steps {
+        let (t1, band) = (next_after(t0), t.settle_band * (r - prev).abs());
+        let mut last_out = None;
+        let mut seen = false;
+        for (tk, yk) in
+            tr.t.iter()
+                .zip(&tr.y)
+                .filter(|(tk, _)| **tk >= t0 && **tk < t1)
+        {
+            seen = true;
+            if (yk - r).abs() > band {
+                last_out = Some(*tk);
+            }
+        }
+        let ts = match last_out {
+            None if seen => Some(0.0),
+            Some(l) if l + 2.0 * t.ts < t1 => Some(l + t.ts - t0),
+            _ => None,
+        };
+        settling.push((t0, ts));
+        prev = r;
+    }
+    let peaks = t
+        .load
+        .steps
+        .iter()
+        .map(|&(t0, _)| {
+            let t1 = next_after(t0);
+            let peak = (0..tr.t.len())
+                .filter(|&k| tr.t[k] >= t0 && tr.t[k] < t1)
+                .map(|k| (tr.r[k] - tr.y[k]).abs())
+                .fold(0.0, f64::max);
+            (t0, peak)
+        })
+        .collect();
+    Scores {
+        iae,
+        ise,
+        tv,
+        violations,
+        settling,
+        peaks,
+    }
+}
+
+fn run_one(
+    p: &ScenarioProblem,
+    label: &str,
+    e: &ControllerEntry,
+    x0: &[f64],
+    u0: f64,
+) -> ScenarioResult {
+    let t = &p.task;
+    let mut res = ScenarioResult {
+        label: label.to_string(),
+        entry: e.clone(),
+        status: "failed".into(),
+        reason: None,
+        iae: None,
+        ise: None,
+        total_variation_u: None,
+        constraint_violations: 0,
+        saturated_samples: 0,
+        fallbacks: 0,
+        settling_times: vec![],
+        peak_deviations: vec![],
+        trace: None,
+    };
+    let mut c = match build(p, e) {
+        Ok(c) => c,
+        Err(reason) => {
+            res.reason = Some(reason);
+            return res;
+        }
+    };
+    let sc = Scenario {
+        setpoint: t.setpoint.clone(),
+        load: t.load.clone(),
+        noise_std: t.noise,
+        seed: t.seed,
+        duration: t.duration,
+    };
+    let s = LoopSettings {
+        ts: t.ts,
+        dt: (t.ts / 10.0).min(0.01 * t.duration),
+        x0: Some(x0.to_vec()),
+        u0,
+        force_rk4: false,
+    };
+    match simulate_loop(p.process.as_ref(), c.as_mut(), &sc, &s) {
+        Err(e) => res.reason = Some(e.to_string()),
+        Ok(tr) => {
+            let Scores {
+                iae,
+                ise,
+                tv,
+                violations: viol,
+                settling,
+                peaks,
+            } = score(t, &tr);
+            let blew_up = tr.diverged || !iae.is_finite() || tr.y.iter().any(|y| y.abs() > 1e6);
+            res.status = if blew_up {
+                "diverged".into()
+            } else {
+                "ok".into()
+            };
+            if blew_up {
+                res.reason = Some("the loop left the finite numbers or ran away".into());
+            } else {
+                res.iae = Some(iae);
+                res.ise = Some(ise);
+                res.total_variation_u = Some(tv);
+                res.settling_times = settling;
+                res.peak_deviations = peaks;
+            }
+            res.constraint_violations = viol;
+            res.saturated_samples = tr.saturated;
+            res.fallbacks = tr.fallbacks;
+            res.trace = Some(tr);
+        }
+    }
+    res
+}
+
+/// Run every controller of the problem (in parallel; results in the file's order).
+pub fn run_scenario(p: &ScenarioProblem) -> Result<Vec<ScenarioResult>, ScenarioError> {
+    let t = &p.task;
+    let (x0, u0, _) =
+        local_at(p.process.as_ref(), t.setpoint.initial, t.range).map_err(|m| ScenarioError {
+            file: p.name.clone(),
+            message: format!(
+                "no equilibrium with output {} (the first set point): {m}",
+                t.setpoint.initial
+            ),
+        })?;
+    Ok(t.controllers
+        .par_iter()
+        .map(|(label, e)| run_one(p, label, e, &x0, u0))
+        .collect())
+}

@@ -1,0 +1,166 @@
+//! Scenario problems (`[process]` + `kind = "scenario"`): the bundled tank and CSTR benchmarks
+//! run end to end, their scores checked against the traces they come from, and bad files
+//! rejected with the field and value named.
+
+use loopstudio::studio::scenario::{parse_entry, parse_scenario, run_scenario, ControllerEntry};
+use std::path::Path;
+use std::process::Command;
+
+fn problem(name: &str) -> loopstudio::studio::scenario::ScenarioProblem {
+    let path = format!("{}/problems/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(&path).unwrap();
+    parse_scenario(&path, &text, Path::new(&path).parent().unwrap()).unwrap()
+}
+
+#[test]
+fn tank_benchmark_scores_follow_from_the_traces() {
+    let p = problem("tank-benchmark");
+    let res = run_scenario(&p).unwrap();
+    assert_eq!(res.len(), p.task.controllers.len());
+    for r in &res {
+        assert_eq!(r.status, "ok", "{}: {:?}", r.label, r.reason);
+        let tr = r.trace.as_ref().unwrap();
+        // IAE recomputed from the trace (rectangle rule on the sample grid)
+        let iae: f64 =
+            tr.y.iter()
+                .zip(&tr.r)
+                .map(|(y, s)| 0.05 * (s - y).abs())
+                .sum();
+        assert!((r.iae.unwrap() - iae).abs() < 1e-9, "{}", r.label);
+        assert_eq!(r.constraint_violations, 0, "{}", r.label);
+        assert!(tr.u.iter().all(|u| (0.0..=3.0).contains(u)));
+        // offset-free after the load: the last sample is at the set point
+        assert!((tr.y.last().unwrap() - 1.0).abs() < 2e-3, "{}", r.label);
+        assert_eq!(r.settling_times.len(), 2);
+        assert!(
+            r.settling_times.iter().all(|s| s.1.is_some()),
+            "{}",
+            r.label
+        );
+        // the load peak is the largest |r - y| after t = 81
+        let peak =
+            tr.t.iter()
+                .zip(tr.y.iter().zip(&tr.r))
+                .filter(|(t, _)| **t >= 81.0)
+                .map(|(_, (y, s))| (s - y).abs())
+                .fold(0.0, f64::max);
+        assert!((r.peak_deviations[0].1 - peak).abs() < 1e-12);
+        assert!(peak > 0.05 && peak < 0.3, "{}: {peak}", r.label);
+    }
+}
+
+#[test]
+fn cstr_benchmark_imc_is_refused_on_the_unstable_branch() {
+    let p = problem("cstr-benchmark");
+    let res = run_scenario(&p).unwrap();
+    let by = |l: &str| res.iter().find(|r| r.label.starts_with(l)).unwrap();
+    let nl = by("nonlinear-pid");
+    assert_eq!(nl.status, "ok");
+    let imc = by("nonlinear-imc");
+    assert_eq!(imc.status, "failed");
+    assert!(imc
+        .reason
+        .as_deref()
+        .unwrap()
+        .contains("open-loop unstable"));
+    // the scheduled PID beats the PID fixed at the middle steady state on IAE
+    let fixed = by("local-imc");
+    assert!(
+        nl.iae.unwrap() < fixed.iae.unwrap(),
+        "{:?} {:?}",
+        nl.iae,
+        fixed.iae
+    );
+}
+
+#[test]
+fn run_writes_the_scenario_report_and_exits_1_on_a_refused_controller() {
+    let dir = std::env::temp_dir().join(format!("ls-scenario-{}", std::process::id()));
+    let out = Command::new(env!("CARGO_BIN_EXE_loopstudio"))
+        .args([
+            "run",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/problems/cstr-benchmark.toml"),
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "scenario.csv",
+        "scenario.json",
+        "traces.csv",
+        "summary.md",
+        "index.html",
+        "charts/response.svg",
+        "charts/input.png",
+    ] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
+    let csv = std::fs::read_to_string(dir.join("scenario.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4);
+    assert!(csv
+        .lines()
+        .any(|l| l.contains("nonlinear-imc") && l.contains(",failed,")));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_entries_and_files_name_the_field_and_value() {
+    assert!(matches!(
+        parse_entry("nonlinear-pid:lambda=2").unwrap(),
+        ControllerEntry::NonlinearPid { .. }
+    ));
+    for (spec, needle) in [
+        ("nonlinear-pid:lambda=-1", "lambda = -1"),
+        (
+            "nonlinear-pid:lambda=1,scheduling=fast",
+            "scheduling = 'fast'",
+        ),
+        ("local-imc:lambda=1,structure=pd", "structure = 'pd'"),
+        ("rule:nosuch", "unknown rule 'nosuch'"),
+        ("nonlinear-imc:lambda=1,tau=2", "key 'tau'"),
+        ("pid:kc=nan", "pid:kc=nan"),
+    ] {
+        let e = parse_entry(spec).unwrap_err();
+        assert!(e.contains(needle), "{spec}: {e}");
+    }
+    let base = "[meta]\nname = \"x\"\n[process]\nmodel = \"tank\"\n[[tasks]]\nkind = \"scenario\"\nts = 0.05\nduration = 10.0\nrange = [0.25, 4.0]\ncontrollers = [\"nonlinear-imc:lambda=1\"]\n";
+    for (extra, needle) in [
+        ("setpoints = \"0:1,2:x\"", "value 'x'"),
+        ("setpoints = \"0:1,2:2,1:3\"", "times must increase"),
+        (
+            "setpoints = \"0:1\"\nload = \"ramp:t=1\"",
+            "load 'ramp:t=1'",
+        ),
+        (
+            "setpoints = \"0:1\"\nu_limits = [3.0, 0.0]",
+            "u_limits = [3, 0]",
+        ),
+        ("setpoints = \"0:1\"\nnoise = -1.0", "noise = -1"),
+        ("setpoints = \"0:1\"\nbogus = 1", "bogus"),
+    ] {
+        let text = format!("{base}{extra}\n");
+        let e = parse_scenario("f.toml", &text, Path::new("."))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains(needle), "{extra}: {e}");
+    }
+    let e = parse_scenario(
+        "f.toml",
+        &base
+            .replace("\"tank\"", "\"boiler\"")
+            .replace("range", "setpoints = \"0:1\"\nrange"),
+        Path::new("."),
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("model = 'boiler'"), "{e}");
+}
