@@ -1112,26 +1112,6 @@ fn read_record(p: &std::path::Path, flag: &str) -> Result<loopstudio::ident::Exp
     read_csv(text).with_context(ctx)
 }
 
-/// Poles far beyond the band a relay record resolves are not identified, they are fitted noise.
-fn band_check(p: &Plant, x: &loopstudio::ident::Experiment, period: f64) -> Option<String> {
-    let dt = if x.t.len() > 1 {
-        (x.t[x.t.len() - 1] - x.t[0]) / (x.t.len() - 1) as f64
-    } else {
-        return None;
-    };
-    let w180 = 2.0 * std::f64::consts::PI / period;
-    let limit = (std::f64::consts::PI / dt).min(100.0 * w180);
-    p.poles()
-        .iter()
-        .find(|z| z.norm() > limit)
-        .map(|z| {
-            format!(
-                "the fitted model has a pole at {:.4}{:+.4}j rad/s, far outside the band the record resolves (up to {limit:.4} rad/s: 100 x the relay frequency {w180:.4}, and the sampling limit pi/dt): the fit is not trustworthy, try a lower --order",
-                z.re, z.im
-            )
-        })
-}
-
 /// The identify flags beyond the fit settings.
 struct IdentFlags {
     window: String,
@@ -1161,7 +1141,9 @@ fn identify_cmd(
     flags: &IdentFlags,
     json_out: bool,
 ) -> Result<ExitCode> {
-    use loopstudio::ident::{identify_with, validate, IdentOptions, IdentSettings};
+    use loopstudio::ident::{
+        band_check, identify_with, supported_order, validate, IdentOptions, IdentSettings,
+    };
     let opts = IdentOptions {
         window: parse_window(&flags.window)?,
         inner_gain: flags.inner_gain,
@@ -1206,12 +1188,16 @@ fn identify_cmd(
     };
     let r = identify_with(&x, &settings, &opts)
         .with_context(|| format!("--data '{}'", data.display()))?;
+    // a requested order the data do not support is lowered, and the report says why
+    let (r, reduction) = supported_order(&x, &settings, &opts, r);
     let val = validate(&x, &r, &settings, &opts);
     let p = &r.plant;
-    let rejected = band_check(p, &x, r.relay.period);
+    let rejected = band_check(p, &x, r.relay.period)
+        .map(|m| format!("{m}: the fit is not trustworthy, try a lower --order"));
     let v = json!({
         "status": if rejected.is_some() { "rejected" } else { "ok" },
         "reason": rejected,
+        "order_reduction": reduction,
         "model": {"num": p.tf.num.descending(), "den": p.tf.den.descending(), "delay": p.delay},
         "expression": p.to_expression(),
         "order": r.fit.n,
@@ -1233,6 +1219,14 @@ fn identify_cmd(
         print_json(&v)?;
     } else {
         outln!("model        {}", p.to_expression())?;
+        if let Some(red) = &reduction {
+            outln!(
+                "order        {} requested, {} used: {}",
+                red.requested,
+                red.used,
+                red.reasons.join("; ")
+            )?;
+        }
         outln!(
             "class        {} (order {}, numerator degree {})",
             p.class().as_str(),

@@ -40,4 +40,4 @@ pub use limit_cycle::{atv_fopdt, relay_figures, RelayFigures};
 pub use lsq::{model_of, Fit};
 pub use search::scan_delay;
 pub use transform::Transform;
-pub use validation::{validate, Validation};
+pub use validation::{band_check, supported_order, validate, OrderReduction, Validation};

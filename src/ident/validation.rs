@@ -572,3 +572,106 @@ fn band_point(
         semi_axes: [(CHI2_2_95 * l1).sqrt(), (CHI2_2_95 * l2).sqrt()],
     }
 }
+
+/// Poles far beyond the band a relay record resolves (100 x the relay frequency, and the
+/// sampling limit `pi/dt`) are not identified, they are fitted noise: the reason, if any.
+pub fn band_check(p: &Plant, x: &Experiment, period: f64) -> Option<String> {
+    if x.t.len() < 2 {
+        return None;
+    }
+    let dt = (x.t[x.t.len() - 1] - x.t[0]) / (x.t.len() - 1) as f64;
+    let w180 = 2.0 * std::f64::consts::PI / period;
+    let limit = (std::f64::consts::PI / dt).min(100.0 * w180);
+    p.poles().iter().find(|z| z.norm() > limit).map(|z| {
+        format!(
+            "the fitted model has a pole at {:.4}{:+.4}j rad/s, far outside the band the record resolves (up to {limit:.4} rad/s: 100 x the relay frequency {w180:.4}, and the sampling limit pi/dt)",
+            z.re, z.im
+        )
+    })
+}
+
+/// Why a requested order was lowered.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct OrderReduction {
+    pub requested: usize,
+    pub used: usize,
+    pub reasons: Vec<String>,
+}
+
+/// The fit at a fixed order, lowered when the data do not support it. Every lower order is
+/// fitted too; the lowest one is taken whose model stays in band and fits as well (loss at the
+/// noise-free floor 1e-7, or within 10 % of the requested order's), provided the requested
+/// model has something the lower one does not need: a pole beyond the band the record resolves
+/// ([`band_check`]), more right-half-plane poles, or extra poles although the lower order
+/// already fits to the floor. A requested model out of band with no lower order as good is
+/// replaced by the in-band lower fit of smallest loss. Otherwise the requested fit stays.
+pub fn supported_order(
+    x: &Experiment,
+    s: &IdentSettings,
+    o: &IdentOptions,
+    first: Identified,
+) -> (Identified, Option<OrderReduction>) {
+    let n = first.fit.n;
+    if s.order.is_none() || n <= 1 {
+        return (first, None);
+    }
+    let period = first.relay.period;
+    let out_of_band = band_check(&first.plant, x, period);
+    let lower: Vec<Identified> = (1..n)
+        .filter_map(|k| {
+            let sk = IdentSettings {
+                order: Some(k),
+                ..s.clone()
+            };
+            super::identify_with(x, &sk, o).ok()
+        })
+        .filter(|l| band_check(&l.plant, x, period).is_none())
+        .collect();
+    let floor = 1e-7;
+    let preferred = |l: &Identified| -> Option<String> {
+        let as_good = l.fit.loss <= floor || l.fit.loss <= 1.1 * first.fit.loss;
+        if !as_good {
+            return None;
+        }
+        if let Some(b) = &out_of_band {
+            Some(b.clone())
+        } else if first.plant.rhp_poles() > l.plant.rhp_poles() {
+            Some(format!(
+                "the order-{n} model has {} right-half-plane pole(s) that the order-{} model, fitting as well, does not",
+                first.plant.rhp_poles(),
+                l.fit.n
+            ))
+        } else if l.fit.loss <= floor {
+            Some(format!(
+                "order {} already fits the record to the noise-free floor",
+                l.fit.n
+            ))
+        } else {
+            None
+        }
+    };
+    let pick = lower
+        .iter()
+        .find_map(|l| preferred(l).map(|why| (l, why)))
+        .or_else(|| {
+            let b = out_of_band.clone()?;
+            lower
+                .iter()
+                .min_by(|a, c| a.fit.loss.total_cmp(&c.fit.loss))
+                .map(|l| (l, b))
+        });
+    match pick {
+        Some((l, why)) => {
+            let red = OrderReduction {
+                requested: n,
+                used: l.fit.n,
+                reasons: vec![format!(
+                    "{why} (J = {:.2e} at order {n}, {:.2e} at order {})",
+                    first.fit.loss, l.fit.loss, l.fit.n
+                )],
+            };
+            (l.clone(), Some(red))
+        }
+        None => (first, None),
+    }
+}

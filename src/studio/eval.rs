@@ -489,6 +489,12 @@ pub fn identify_case(
         }
     }
     let mut r = crate::ident::identify(&data, &settings).map_err(|e| e.to_string())?;
+    if !it.order_from_plant {
+        // an order written in the file that the record does not support is lowered (as the
+        // identify command does); studies at the plant's order keep it
+        let o = crate::ident::IdentOptions::default();
+        r = crate::ident::supported_order(&data, &settings, &o, r).0;
+    }
     // the describing-function baseline depends on the relay figures only: the same for any fit
     if case.plant.class() == crate::model::PlantClass::Stable {
         if let Some(k) = r.relay.static_gain {

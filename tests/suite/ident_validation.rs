@@ -231,3 +231,47 @@ fn covariance_band_calibration() {
         "the band is not vacuous: {widths:?}"
     );
 }
+
+/// Issue 13 item 15: an order the data do not support is lowered, with the reason. Clean
+/// records of first- and second-order plants fitted at order 3 (all disturbance settings)
+/// come back at their true order, with the true parameters; a third-order plant keeps order 3.
+#[test]
+fn unsupported_orders_are_lowered_with_the_reason() {
+    use loopstudio::ident::{band_check, supported_order};
+    let o = IdentOptions::default();
+    for (g, true_order, duration) in [
+        ("exp(-s)/(s+1)", 1, 40.0),
+        ("exp(-0.5s)/(s+1)^2", 2, 40.0),
+        ("exp(-0.3s)/(s+1)^3", 3, 60.0),
+    ] {
+        let plant = Plant::parse(g).unwrap();
+        let x = record(&plant, &exp(BIASED, duration, 0.0, 1));
+        for (q, trim) in [(0, false), (1, true), (3, true)] {
+            let s = IdentSettings {
+                q,
+                trim,
+                ..settings(Some(3))
+            };
+            let r = identify_with(&x, &s, &o).unwrap();
+            let (r, red) = supported_order(&x, &s, &o, r);
+            assert_eq!(
+                r.fit.n,
+                true_order,
+                "{g} q={q}: {}",
+                r.plant.to_expression()
+            );
+            assert_eq!(red.is_some(), true_order < 3, "{g} q={q}");
+            if let Some(red) = &red {
+                assert_eq!((red.requested, red.used), (3, true_order));
+                assert!(!red.reasons.is_empty());
+            }
+            assert!(band_check(&r.plant, &x, r.relay.period).is_none());
+            assert_eq!(r.plant.rhp_poles(), 0, "{g} q={q}");
+            assert!(
+                close(r.plant.static_gain().unwrap(), 1.0, 1e-3),
+                "{g} q={q}"
+            );
+            assert!((r.plant.delay - plant.delay).abs() < 1e-3, "{g} q={q}");
+        }
+    }
+}
