@@ -149,7 +149,40 @@ fn identification(c: &mut Criterion) {
     });
 }
 
+/// One closed-loop sample of the Python peer's MPC case (`peers/python/mpc_qp.py`): target,
+/// QP update and Clarabel solve, cost, plant step; the 1000-sample schedule restarts as needed.
+fn predictive(c: &mut Criterion) {
+    use loopstudio::mpc::tracking::{Formulation, PeerLoop};
+    for (id, form) in [
+        (
+            "mpc/cstr-n30/sparse-states-as-variables",
+            Formulation::Sparse,
+        ),
+        (
+            "mpc/cstr-n30/condensed-dense-30-variables",
+            Formulation::Condensed,
+        ),
+    ] {
+        c.bench_function(id, |b| {
+            let mut l = PeerLoop::new(form).unwrap();
+            b.iter(|| {
+                if l.k == 1000 {
+                    l = PeerLoop::new(form).unwrap();
+                }
+                black_box(l.step().unwrap())
+            })
+        });
+    }
+}
+
 criterion_group!(kernel_benches, kernels);
+criterion_group!(mpc_benches, predictive);
 criterion_group!(ident_benches, identification);
 criterion_group!(design_benches, designs);
-criterion_main!(benches, kernel_benches, design_benches, ident_benches);
+criterion_main!(
+    benches,
+    kernel_benches,
+    design_benches,
+    ident_benches,
+    mpc_benches
+);

@@ -111,6 +111,7 @@ pub mod design;
 pub mod ident;
 pub mod limits;
 pub mod model;
+pub mod mpc;
 pub mod numeric;
 pub mod process;
 pub mod report;

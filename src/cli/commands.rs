@@ -14,6 +14,7 @@ use std::process::ExitCode;
 pub fn run(cmd: Command) -> Result<ExitCode> {
     match cmd {
         Command::Design(a) => design_cmd(&a),
+        Command::Mpc(a) => super::mpc_cmd::mpc_cmd(&a),
         Command::Process {
             model,
             params,

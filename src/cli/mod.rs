@@ -1,6 +1,7 @@
 //! Argument definitions and command dispatch.
 
 mod commands;
+mod mpc_cmd;
 pub mod out;
 mod process_cmd;
 
@@ -179,6 +180,9 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Receding-horizon control in closed loop: DMC (step model), state-space MPC,
+    /// successive linearisation / QDMC on a process, constrained QPs solved by Clarabel.
+    Mpc(MpcArgs),
     /// Classical tuning rules.
     Tune {
         #[arg(allow_hyphen_values = true, long)]
@@ -211,6 +215,86 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Arguments of `mpc`.
+#[derive(clap::Args, Debug)]
+pub struct MpcArgs {
+    /// Plant expression (deviation variables from rest), e.g. "exp(-s)/(s+1)".
+    #[arg(allow_hyphen_values = true, long)]
+    pub plant: Option<String>,
+    /// A process: cstr-a | cstr-b | tank | FILE.toml (as `process --model`).
+    #[arg(allow_hyphen_values = true, long)]
+    pub process: Option<String>,
+    /// The output value of the equilibrium the process starts at (and a fixed model is linearised at).
+    #[arg(allow_hyphen_values = true, long)]
+    pub at: Option<f64>,
+    /// Sample period.
+    #[arg(allow_hyphen_values = true, long)]
+    pub ts: f64,
+    /// Prediction horizon P (samples).
+    #[arg(allow_hyphen_values = true, long = "prediction-horizon")]
+    pub prediction_horizon: usize,
+    /// Control horizon M (moves), 1 <= M <= P.
+    #[arg(allow_hyphen_values = true, long = "control-horizon")]
+    pub control_horizon: usize,
+    /// step:NM (Cutler-Ramaker step-response model, NM coefficients) | state-space (default).
+    #[arg(allow_hyphen_values = true, long)]
+    pub model: Option<String>,
+    /// Output weight q.
+    #[arg(
+        allow_hyphen_values = true,
+        long = "output-weight",
+        default_value_t = 1.0
+    )]
+    pub output_weight: f64,
+    /// Move weight lambda (> 0).
+    #[arg(
+        allow_hyphen_values = true,
+        long = "move-weight",
+        default_value_t = 0.1
+    )]
+    pub move_weight: f64,
+    #[arg(allow_hyphen_values = true, long = "u-min")]
+    pub u_min: Option<f64>,
+    #[arg(allow_hyphen_values = true, long = "u-max")]
+    pub u_max: Option<f64>,
+    /// |du| <= D per sample.
+    #[arg(allow_hyphen_values = true, long = "du-max")]
+    pub du_max: Option<f64>,
+    /// Soft output limits (slack-penalised).
+    #[arg(allow_hyphen_values = true, long = "y-min")]
+    pub y_min: Option<f64>,
+    #[arg(allow_hyphen_values = true, long = "y-max")]
+    pub y_max: Option<f64>,
+    /// dmc | kalman[:qx=..,qd=..,rv=..,disturbance=auto|input|output]
+    #[arg(allow_hyphen_values = true, long, default_value = "dmc")]
+    pub observer: String,
+    /// With --process: fixed (linearised once at --at) | successive (QDMC: relinearised each sample, nonlinear free response; default).
+    #[arg(allow_hyphen_values = true, long)]
+    pub linearisation: Option<String>,
+    /// A constant set point (default: 1 for a plant, the operating point's output for a process).
+    #[arg(allow_hyphen_values = true, long)]
+    pub setpoint: Option<f64>,
+    /// Set-point steps "T:R,T:R,..." (R from time T on; before the first: the initial output).
+    #[arg(allow_hyphen_values = true, long)]
+    pub setpoints: Option<String>,
+    /// A load at the plant input: step:t=..,size=.. | ramp:t=..,slope=..
+    #[arg(allow_hyphen_values = true, long)]
+    pub load: Option<String>,
+    /// Standard deviation of white measurement noise.
+    #[arg(allow_hyphen_values = true, long, default_value_t = 0.0)]
+    pub noise: f64,
+    #[arg(allow_hyphen_values = true, long, default_value_t = 1)]
+    pub seed: u64,
+    /// Number of samples K (sample 0 first).
+    #[arg(allow_hyphen_values = true, long)]
+    pub steps: usize,
+    /// Write t,r,y,u,du to this CSV file.
+    #[arg(allow_hyphen_values = true, long)]
+    pub csv: Option<std::path::PathBuf>,
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Arguments of `design`.

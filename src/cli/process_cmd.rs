@@ -54,7 +54,7 @@ fn kv_raw(params: &[String]) -> Result<Vec<(String, f64)>> {
 }
 
 /// The bundled process with its parameter overrides, its default input and output range.
-fn bundled(
+pub(super) fn bundled(
     model: &str,
     params: &[String],
 ) -> Result<(Box<dyn Process>, f64, (f64, f64), serde_json::Value)> {

@@ -6,3 +6,5 @@ pub mod root;
 
 pub use minimise::{brent_min, golden_min};
 pub use root::{bisect_boundary, find_root};
+pub mod dare;
+pub mod qp;

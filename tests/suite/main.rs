@@ -8,6 +8,7 @@ mod design_reference;
 mod engine;
 mod ident_reference;
 mod ident_validation;
+mod mpc;
 mod properties;
 mod sim_reference;
 mod spec_round_trip;
