@@ -23,6 +23,14 @@ pub enum Formulation {
     Sparse,
 }
 
+impl Default for Formulation {
+    /// The sparse one: measured faster on the peer's case (`mpc/cstr-n30/*` benches, one run on
+    /// the shared 2-core machine: 319 us against 344 us a closed-loop step).
+    fn default() -> Self {
+        Formulation::Sparse
+    }
+}
+
 /// The problem data.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrackingSettings {
@@ -357,6 +365,21 @@ fn sparse(a: &DMatrix<f64>, b: &DVector<f64>, pf: &DMatrix<f64>, set: &TrackingS
 /// The peer's case: the CSTR of `mpc_qp.py` (set A) linearised at its middle steady state,
 /// ZOH at `Ts = 0.2`, `N = 30`, `Q = I`, `R = 0.1`, `S = 1`, `|u| <= 1`, `|du| <= 0.1`.
 pub fn peer_cstr_case(form: Formulation) -> Result<TrackingMpc, MpcError> {
+    peer_cstr_case_with(form, speed_options())
+}
+
+/// Clarabel's default tolerances (1e-8) without iterative refinement: measured 30-40 % faster
+/// than with it on this case, the closed-loop cost unchanged to 3e-7 relative.
+pub fn speed_options() -> QpOptions {
+    QpOptions {
+        max_iter: 100,
+        tol: 1e-8,
+        refine: false,
+    }
+}
+
+/// The peer's case with other solver options.
+pub fn peer_cstr_case_with(form: Formulation, qp: QpOptions) -> Result<TrackingMpc, MpcError> {
     use crate::process::{linearize, steady_state, Cstr};
     let cstr = Cstr::set_a();
     let ss = steady_state(&cstr, 0.0, &[0.45, 2.75])?;
@@ -371,7 +394,7 @@ pub fn peer_cstr_case(form: Formulation) -> Result<TrackingMpc, MpcError> {
         u_min: -1.0,
         u_max: 1.0,
         du_max: 0.1,
-        qp: QpOptions::default(),
+        qp,
     };
     let c = DVector::from_vec(vec![0.0, 1.0]);
     TrackingMpc::new(&z.phi, &z.g0.column(0).into_owned(), &c, &set, form)
@@ -399,8 +422,11 @@ pub struct PeerLoop {
 
 impl PeerLoop {
     pub fn new(form: Formulation) -> Result<PeerLoop, MpcError> {
+        PeerLoop::with(form, speed_options())
+    }
+    pub fn with(form: Formulation, qp: QpOptions) -> Result<PeerLoop, MpcError> {
         Ok(PeerLoop {
-            mpc: peer_cstr_case(form)?,
+            mpc: peer_cstr_case_with(form, qp)?,
             x: DVector::from_vec(vec![0.0, 0.3]),
             u_prev: 0.0,
             k: 0,

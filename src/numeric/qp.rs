@@ -138,6 +138,8 @@ pub struct QpOptions {
     pub max_iter: u32,
     /// Clarabel's gap and feasibility tolerances.
     pub tol: f64,
+    /// Clarabel's iterative refinement of the KKT solves.
+    pub refine: bool,
 }
 
 impl Default for QpOptions {
@@ -145,6 +147,7 @@ impl Default for QpOptions {
         QpOptions {
             max_iter: 100,
             tol: 1e-9,
+            refine: true,
         }
     }
 }
@@ -171,6 +174,8 @@ pub struct QpStats {
     pub fallbacks: usize,
     pub total_us: f64,
     pub max_us: f64,
+    /// Interior-point iterations, summed.
+    pub iterations: usize,
     pub statuses: BTreeMap<String, usize>,
 }
 
@@ -188,6 +193,7 @@ impl QpStats {
         self.fallbacks += o.fallbacks;
         self.total_us += o.total_us;
         self.max_us = self.max_us.max(o.max_us);
+        self.iterations += o.iterations;
         for (k, v) in &o.statuses {
             *self.statuses.entry(k.clone()).or_insert(0) += v;
         }
@@ -270,6 +276,7 @@ impl Qp {
             .tol_gap_abs(opts.tol)
             .tol_gap_rel(opts.tol)
             .tol_feas(opts.tol)
+            .iterative_refinement_enable(opts.refine)
             .build()
             .map_err(|e| QpError::Setup(e.to_string()))?;
         let solver = DefaultSolver::new(&p_upper.to_csc(), &q, &a.to_csc(), &b, &cones, settings)
@@ -375,6 +382,7 @@ impl Qp {
         s.fallbacks += usize::from(out.fallback);
         s.total_us += us;
         s.max_us = s.max_us.max(us);
+        s.iterations += out.iterations as usize;
         *s.statuses.entry(out.status.clone()).or_insert(0) += 1;
         out
     }
@@ -442,7 +450,11 @@ mod tests {
     /// The QP `h, g` under the box `lo <= x <= hi` as rows.
     fn boxed(h: &DMatrix<f64>, g: &[f64], lo: &[f64], hi: &[f64], max_iter: u32, tol: f64) -> Qp {
         let (a, b) = box_rows(g.len(), lo, hi);
-        let opts = QpOptions { max_iter, tol };
+        let opts = QpOptions {
+            max_iter,
+            tol,
+            refine: true,
+        };
         Qp::new(Sparse::dense_upper(h), g.to_vec(), a, b, 0, &opts).unwrap()
     }
 

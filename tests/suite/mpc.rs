@@ -265,8 +265,25 @@ fn infeasible_hard_limits_fall_back_each_sample_and_the_loop_goes_on() {
 #[test]
 fn peer_cstr_case_closed_loop_cost_in_both_formulations() {
     let mut runs = Vec::new();
-    for form in [Formulation::Condensed, Formulation::Sparse] {
-        let mut l = PeerLoop::new(form).unwrap();
+    let tight = loopstudio::numeric::qp::QpOptions {
+        max_iter: 100,
+        tol: 1e-10,
+        refine: true,
+    };
+    let cases = [
+        (
+            Formulation::Condensed,
+            loopstudio::mpc::tracking::speed_options(),
+        ),
+        (
+            Formulation::Sparse,
+            loopstudio::mpc::tracking::speed_options(),
+        ),
+        (Formulation::Condensed, tight.clone()),
+        (Formulation::Sparse, tight),
+    ];
+    for (form, opts) in cases {
+        let mut l = PeerLoop::with(form, opts).unwrap();
         let mut u = Vec::with_capacity(1000);
         for _ in 0..1000 {
             u.push(l.step().unwrap());
@@ -280,12 +297,13 @@ fn peer_cstr_case_closed_loop_cost_in_both_formulations() {
         );
         runs.push(u);
     }
-    let dmax = runs[0]
+    let dmax = runs[2]
         .iter()
-        .zip(&runs[1])
+        .zip(&runs[3])
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
-    // two interior-point solutions of the same QPs, each to Clarabel's tolerance
+    // two interior-point solutions of the same QPs at a tight tolerance (at Clarabel's default
+    // 1e-8 the closed loops differ by up to 5e-4 in u, the peer's OSQP and Clarabel by 2.8e-4)
     assert!(dmax < 1e-4, "condensed vs sparse: {dmax}");
 }
 
