@@ -231,20 +231,8 @@ fn build(
     Ok((p, c, x0, u0, y0, kind.into()))
 }
 
-pub fn mpc_cmd(a: &MpcArgs) -> Result<ExitCode> {
-    if a.plant.is_some() == a.process.is_some() {
-        return Err(anyhow!(
-            "give exactly one of --plant EXPR and --process FILE"
-        ));
-    }
-    if a.steps == 0 {
-        return Err(anyhow!("--steps 0: must be >= 1"));
-    }
-    let s = settings(a)?;
-    if !(a.noise >= 0.0 && a.noise.is_finite()) {
-        return Err(anyhow!("--noise {}: must be >= 0 and finite", a.noise));
-    }
-    let (p, mut c, x0, u0, y0, kind) = build(a, &s)?;
+/// The set-point and load schedules and the noise over `K` samples (`K - 1` periods).
+fn scenario(a: &MpcArgs, s: &MpcSettings, y0: f64) -> Result<Scenario> {
     let setpoint = match (&a.setpoint, &a.setpoints) {
         (Some(_), Some(_)) => return Err(anyhow!("give --setpoint or --setpoints, not both")),
         (Some(r), None) => Schedule::constant(finite("--setpoint", *r)?),
@@ -271,13 +259,30 @@ pub fn mpc_cmd(a: &MpcArgs) -> Result<ExitCode> {
             }
         },
     };
-    let sc = Scenario {
+    Ok(Scenario {
         setpoint,
         load,
         noise_std: a.noise,
         seed: a.seed,
         duration: (a.steps.max(2) - 1) as f64 * s.ts,
-    };
+    })
+}
+
+pub fn mpc_cmd(a: &MpcArgs) -> Result<ExitCode> {
+    if a.plant.is_some() == a.process.is_some() {
+        return Err(anyhow!(
+            "give exactly one of --plant EXPR and --process FILE"
+        ));
+    }
+    if a.steps == 0 {
+        return Err(anyhow!("--steps 0: must be >= 1"));
+    }
+    let s = settings(a)?;
+    if !(a.noise >= 0.0 && a.noise.is_finite()) {
+        return Err(anyhow!("--noise {}: must be >= 0 and finite", a.noise));
+    }
+    let (p, mut c, x0, u0, y0, kind) = build(a, &s)?;
+    let sc = scenario(a, &s, y0)?;
     let ls = LoopSettings {
         ts: s.ts,
         dt: s.ts / 20.0,

@@ -633,3 +633,56 @@ fn cli_mpc_bad_input_is_a_clear_error() {
         .keys()
         .any(|k| k.contains("Infeasible")));
 }
+
+#[test]
+fn soft_output_limit_holds_the_prediction_below_it() {
+    // set point 1 above the soft limit 0.8: the slack is dear, so y settles at the limit
+    let g = Plant::parse("exp(-s)/(s+1)").unwrap();
+    let mut s = MpcSettings::new(0.5, 10, 3, 0.1);
+    s.y_max = 0.8;
+    let mut c = Mpc::dmc(&g, 40, s).unwrap();
+    let tr = run_plant(&mut c, 60);
+    let peak = tr.y.iter().copied().fold(f64::MIN, f64::max);
+    assert!((tr.y[59] - 0.8).abs() < 1e-3, "final y {}", tr.y[59]);
+    assert!(peak < 0.8 + 1e-2, "peak {peak}");
+    assert_eq!(c.qp_stats().fallbacks, 0);
+    // without the limit the loop reaches the set point
+    let mut free = Mpc::dmc(&g, 40, MpcSettings::new(0.5, 10, 3, 0.1)).unwrap();
+    assert!((run_plant(&mut free, 60).y[59] - 1.0).abs() < 1e-3);
+}
+
+#[test]
+fn integrating_plant_with_the_input_disturbance_kalman_filter_rejects_a_load() {
+    // exp(-0.5s)/s: the output-disturbance model is not detectable; the input one is (auto)
+    let g = Plant::parse("exp(-0.5s)/s").unwrap();
+    let mut s = MpcSettings::new(0.25, 30, 3, 0.5);
+    s.u_min = -2.0;
+    s.u_max = 2.0;
+    let mut c = Mpc::state_space(&g, ObserverKind::kalman_default(), s).unwrap();
+    let sc = Scenario {
+        setpoint: Schedule::step(1.0, 1.0, 0.0),
+        load: Schedule::step(20.0, 0.3, 0.0),
+        duration: 50.0,
+        ..Default::default()
+    };
+    let ls = LoopSettings {
+        ts: 0.25,
+        dt: 0.25,
+        ..Default::default()
+    };
+    let tr = simulate_loop(&LinearProcess::new(&g).unwrap(), &mut c, &sc, &ls).unwrap();
+    let n = tr.y.len();
+    assert!((tr.y[79] - 1.0).abs() < 1e-3, "set point: {}", tr.y[79]);
+    assert!(
+        (tr.y[n - 1] - 1.0).abs() < 1e-3,
+        "after the load: {}",
+        tr.y[n - 1]
+    );
+    // the input disturbance estimate is the load, the input compensates it
+    assert!(
+        (c.disturbance() - 0.3).abs() < 1e-3,
+        "d = {}",
+        c.disturbance()
+    );
+    assert!((tr.u[n - 1] + 0.3).abs() < 1e-3, "u = {}", tr.u[n - 1]);
+}
