@@ -150,6 +150,12 @@ fn build(
 ) -> Result<(Arc<dyn Process>, Ctl, Vec<f64>, f64, f64, String)> {
     let observer = parse_observer(&a.observer, a.noise)?;
     let model = parse_model(a.model.as_deref().unwrap_or("state-space"))?;
+    if model.is_some() && !matches!(observer, ObserverKind::Dmc) {
+        return Err(anyhow!(
+            "--observer {}: a step-response model has no state to estimate (use --model state-space)",
+            a.observer
+        ));
+    }
     if let Some(expr) = &a.plant {
         if a.at.is_some() || a.linearisation.is_some() {
             return Err(anyhow!("--at and --linearisation apply to --process only"));

@@ -610,6 +610,10 @@ fn cli_mpc_bad_input_is_a_clear_error() {
         (format!("{ph} --u-max NaN"), "--u-max"),
         (format!("{ph} --model step:0"), "NM"),
         (format!("{ph} --observer kalman:rv=-1"), "rv"),
+        (
+            format!("{ph} --observer kalman --model step:40"),
+            "step-response",
+        ),
     ] {
         let mut args = base.to_vec();
         args.extend(extra.split_whitespace());
