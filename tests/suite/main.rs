@@ -8,6 +8,7 @@ mod design_reference;
 mod engine;
 mod ident_reference;
 mod ident_validation;
+mod mpc;
 mod nlcontrol;
 mod properties;
 mod scenario;
