@@ -84,6 +84,11 @@ fn every_bundled_problem_runs() {
         if p.extension().and_then(|s| s.to_str()) != Some("toml") {
             continue;
         }
+        // scenario problems (a [process] table) have their own report and tests (scenario.rs)
+        let text = std::fs::read_to_string(&p).unwrap();
+        if loopstudio::studio::scenario::is_scenario_file(&text) {
+            continue;
+        }
         n += 1;
         let out = tmp(p.file_stem().unwrap().to_str().unwrap());
         let (code, err) = run(&[
