@@ -68,6 +68,10 @@ pub trait Control: Send {
         f64::NAN
     }
     fn name(&self) -> String;
+    /// The statistics of the QPs solved so far, for controllers that solve one each sample.
+    fn qp_stats(&self) -> Option<crate::numeric::qp::QpStats> {
+        None
+    }
 }
 
 /// The PID in velocity form (see the module doc).

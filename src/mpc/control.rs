@@ -418,6 +418,9 @@ impl Control for Mpc {
     fn name(&self) -> String {
         self.name.clone()
     }
+    fn qp_stats(&self) -> Option<QpStats> {
+        Some(self.qp.stats().clone())
+    }
 }
 
 /// QDMC (Garcia 1984; METHODS 19.3): successive linearisation for the dynamic matrix, the free
@@ -462,5 +465,8 @@ impl Control for Qdmc {
     }
     fn name(&self) -> String {
         self.0.name()
+    }
+    fn qp_stats(&self) -> Option<QpStats> {
+        Some(self.0.qp.stats().clone())
     }
 }

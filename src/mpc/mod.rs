@@ -56,7 +56,7 @@ pub mod qp;
 pub mod settings;
 pub mod tracking;
 
-pub use control::{Mpc, MpcRecord, Qdmc};
+pub use control::{Linearisation, Mpc, MpcRecord, Qdmc};
 pub use model::{AugmentedModel, PredictionModel};
 pub use observer::{DisturbanceModel, ObserverKind};
 pub use settings::MpcSettings;

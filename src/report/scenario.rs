@@ -45,7 +45,7 @@ fn peak_text(r: &ScenarioResult, f: fn(Option<f64>) -> String) -> String {
         .join(" ")
 }
 
-const HEADER: [&str; 11] = [
+const HEADER: [&str; 13] = [
     "controller",
     "status",
     "iae",
@@ -56,10 +56,12 @@ const HEADER: [&str; 11] = [
     "fallbacks",
     "settling_times",
     "peak_deviations",
+    "qp_solves_fallbacks",
+    "qp_mean_max_us",
     "reason",
 ];
 
-fn cells(r: &ScenarioResult, f: fn(Option<f64>) -> String) -> [String; 11] {
+fn cells(r: &ScenarioResult, f: fn(Option<f64>) -> String) -> [String; 13] {
     [
         r.label.clone(),
         r.status.clone(),
@@ -71,6 +73,11 @@ fn cells(r: &ScenarioResult, f: fn(Option<f64>) -> String) -> [String; 11] {
         r.fallbacks.to_string(),
         settle_text(r, f),
         peak_text(r, f),
+        r.qp.as_ref()
+            .map_or(String::new(), |q| format!("{}/{}", q.solves, q.fallbacks)),
+        r.qp.as_ref().map_or(String::new(), |q| {
+            format!("{:.0}/{:.0}", q.mean_us(), q.max_us)
+        }),
         r.reason.clone().unwrap_or_default(),
     ]
 }

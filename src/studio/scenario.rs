@@ -118,6 +118,90 @@ pub enum ControllerEntry {
     },
     /// The nonlinear IMC of METHODS 18.2.
     NonlinearImc { lambda: f64 },
+    /// Receding-horizon MPC on the process's local model (METHODS 19.2), linearised once at the
+    /// start or every sample; `qdmc` adds the nonlinear free response (METHODS 19.3). `ts`
+    /// overrides the task's sample period.
+    Mpc {
+        qdmc: bool,
+        p: usize,
+        m: usize,
+        lambda: f64,
+        du_max: Option<f64>,
+        kalman: bool,
+        successive: bool,
+        ts: Option<f64>,
+    },
+}
+
+impl ControllerEntry {
+    /// The sample period this controller runs at.
+    pub fn ts(&self, task_ts: f64) -> f64 {
+        match self {
+            ControllerEntry::Mpc { ts: Some(t), .. } => *t,
+            _ => task_ts,
+        }
+    }
+}
+
+fn parse_mpc(spec: &str, qdmc: bool, body: &str) -> Result<ControllerEntry, String> {
+    let (mut p, mut m, mut lambda, mut du_max, mut ts) = (None, None, None, None, None);
+    let mut kalman = qdmc;
+    let mut successive = qdmc;
+    for (k, v) in kv(spec, body)? {
+        let whole = |v: &str| -> Result<usize, String> {
+            v.parse::<usize>().ok().filter(|n| *n >= 1).ok_or_else(|| {
+                format!("controller '{spec}': {k} = '{v}' must be a whole number >= 1")
+            })
+        };
+        match k.as_str() {
+            "p" => p = Some(whole(&v)?),
+            "m" => m = Some(whole(&v)?),
+            "lambda" => lambda = Some(num_of(spec, "lambda", &v)?),
+            "du_max" => du_max = Some(num_of(spec, "du_max", &v)?),
+            "ts" => ts = Some(num_of(spec, "ts", &v)?),
+            "observer" => {
+                kalman = match v.as_str() {
+                    "dmc" => false,
+                    "kalman" => true,
+                    o => return Err(format!("controller '{spec}': observer = '{o}' (expected dmc or kalman)")),
+                }
+            }
+            "linearisation" if !qdmc => {
+                successive = match v.as_str() {
+                    "fixed" => false,
+                    "successive" => true,
+                    o => return Err(format!("controller '{spec}': linearisation = '{o}' (expected fixed or successive)")),
+                }
+            }
+            o => {
+                return Err(format!(
+                    "controller '{spec}': key '{o}' does not belong to {} (allowed: p, m, lambda, du_max, ts, observer{})",
+                    if qdmc { "qdmc" } else { "mpc" },
+                    if qdmc { "" } else { ", linearisation" }
+                ))
+            }
+        }
+    }
+    let (Some(p), Some(m), Some(lambda)) = (p, m, lambda) else {
+        return Err(format!(
+            "controller '{spec}': needs p=.., m=.. and lambda=.."
+        ));
+    };
+    if m > p {
+        return Err(format!(
+            "controller '{spec}': m = {m} must not exceed p = {p}"
+        ));
+    }
+    Ok(ControllerEntry::Mpc {
+        qdmc,
+        p,
+        m,
+        lambda,
+        du_max,
+        kalman,
+        successive,
+        ts,
+    })
 }
 
 /// A resolved scenario task.
@@ -216,6 +300,8 @@ pub fn parse_entry(spec: &str) -> Result<ControllerEntry, String> {
                 pid,
             });
         }
+        "mpc" => return parse_mpc(spec, false, body),
+        "qdmc" => return parse_mpc(spec, true, body),
         "local-imc" | "nonlinear-imc" => &["lambda", "structure"],
         "nonlinear-pid" => &["lambda", "structure", "scheduling", "tau"],
         _ => {
@@ -461,6 +547,13 @@ pub struct ScenarioResult {
     pub settling_times: Vec<(f64, Option<f64>)>,
     /// `(t of the change, max |r - y| until the next change)` per load change.
     pub peak_deviations: Vec<(f64, f64)>,
+    /// The QP statistics of a predictive controller.
+    pub qp: Option<crate::numeric::qp::QpStats>,
+    /// Segment starts (0, then every set-point change) at whose end the mean
+    /// `|r - y|` over the last fifth of the segment exceeds the tolerance: the controller did
+    /// not hold the set point there. Tolerance: the settling band of the largest set-point
+    /// step, and at least 3 noise standard deviations.
+    pub not_held: Vec<f64>,
     #[serde(skip)]
     pub trace: Option<Trace>,
 }
@@ -492,7 +585,67 @@ fn with_limits(mut c: Controller, limits: Option<(f64, f64)>) -> Controller {
     c
 }
 
-fn build(p: &ScenarioProblem, e: &ControllerEntry) -> Result<Box<dyn Control>, String> {
+fn build_mpc(
+    p: &ScenarioProblem,
+    e: &ControllerEntry,
+    x0: &[f64],
+    u0: f64,
+) -> Result<Box<dyn Control>, String> {
+    use crate::mpc::{Linearisation, Mpc, MpcSettings, ObserverKind, Qdmc};
+    let ControllerEntry::Mpc {
+        qdmc,
+        p: ph,
+        m,
+        lambda,
+        du_max,
+        kalman,
+        successive,
+        ..
+    } = e
+    else {
+        return Err("not an MPC entry".into());
+    };
+    let mut s = MpcSettings::new(e.ts(p.task.ts), *ph, *m, *lambda);
+    if let Some((lo, hi)) = p.task.u_limits {
+        s.u_min = lo;
+        s.u_max = hi;
+    }
+    if let Some(d) = du_max {
+        s.du_max = *d;
+    }
+    let observer = if *kalman {
+        ObserverKind::Kalman {
+            qx: 1e-6,
+            qd: 1e-2,
+            rv: if p.task.noise > 0.0 {
+                p.task.noise.powi(2)
+            } else {
+                1e-4
+            },
+            disturbance: crate::mpc::DisturbanceModel::Auto,
+        }
+    } else {
+        ObserverKind::Dmc
+    };
+    let proc = Arc::clone(&p.process);
+    Ok(if *qdmc {
+        Box::new(Qdmc::new(proc, x0, u0, observer, s, 10).map_err(|e| e.to_string())?)
+    } else {
+        let lin = if *successive {
+            Linearisation::Successive
+        } else {
+            Linearisation::Fixed
+        };
+        Box::new(Mpc::for_process(proc, x0, u0, lin, observer, s, 10).map_err(|e| e.to_string())?)
+    })
+}
+
+fn build(
+    p: &ScenarioProblem,
+    e: &ControllerEntry,
+    x0: &[f64],
+    u0: f64,
+) -> Result<Box<dyn Control>, String> {
     let t = &p.task;
     let proc = p.process.as_ref();
     let not_sampled =
@@ -552,6 +705,7 @@ fn build(p: &ScenarioProblem, e: &ControllerEntry) -> Result<Box<dyn Control>, S
                 NonlinearPid::new(s, *scheduling, t.ts, t.u_limits).map_err(|e| e.to_string())?,
             ))
         }
+        ControllerEntry::Mpc { .. } => build_mpc(p, e, x0, u0),
         ControllerEntry::NonlinearImc { lambda } => Ok(Box::new(
             NonlinearImc::new(
                 Arc::clone(&p.process),
@@ -579,12 +733,12 @@ struct Scores {
     peaks: Vec<(f64, f64)>,
 }
 
-fn score(t: &ScenarioTask, tr: &Trace) -> Scores {
+fn score(t: &ScenarioTask, ts: f64, tr: &Trace) -> Scores {
     let (mut iae, mut ise, mut tv) = (0.0, 0.0, 0.0);
     for k in 0..tr.t.len() {
         let e = tr.r[k] - tr.y[k];
-        iae += t.ts * e.abs();
-        ise += t.ts * e * e;
+        iae += ts * e.abs();
+        ise += ts * e * e;
         if k > 0 {
             tv += (tr.u[k] - tr.u[k - 1]).abs();
         }
@@ -681,9 +835,11 @@ fn run_one(
         fallbacks: 0,
         settling_times: vec![],
         peak_deviations: vec![],
+        qp: None,
+        not_held: vec![],
         trace: None,
     };
-    let mut c = match build(p, e) {
+    let mut c = match build(p, e, x0, u0) {
         Ok(c) => c,
         Err(reason) => {
             res.reason = Some(reason);
@@ -697,9 +853,10 @@ fn run_one(
         seed: t.seed,
         duration: t.duration,
     };
+    let ts = e.ts(t.ts);
     let s = LoopSettings {
-        ts: t.ts,
-        dt: (t.ts / 10.0).min(0.01 * t.duration),
+        ts,
+        dt: (ts / 10.0).min(0.01 * t.duration),
         x0: Some(x0.to_vec()),
         u0,
         force_rk4: false,
@@ -714,7 +871,7 @@ fn run_one(
                 violations: viol,
                 settling,
                 peaks,
-            } = score(t, &tr);
+            } = score(t, ts, &tr);
             let blew_up = tr.diverged || !iae.is_finite() || tr.y.iter().any(|y| y.abs() > 1e6);
             res.status = if blew_up {
                 "diverged".into()
@@ -733,10 +890,47 @@ fn run_one(
             res.constraint_violations = viol;
             res.saturated_samples = tr.saturated;
             res.fallbacks = tr.fallbacks;
+            res.qp = c.qp_stats();
+            res.not_held = not_held(t, &tr);
+            if !res.not_held.is_empty() && res.status == "ok" {
+                res.status = "offset".into();
+                res.reason = Some(format!(
+                    "the set point is not held at the end of the segment(s) starting at t = {:?}",
+                    res.not_held
+                ));
+            }
             res.trace = Some(tr);
         }
     }
     res
+}
+
+fn not_held(t: &ScenarioTask, tr: &Trace) -> Vec<f64> {
+    let mut starts: Vec<f64> = std::iter::once(0.0)
+        .chain(t.setpoint.steps.iter().map(|s| s.0))
+        .collect();
+    starts.sort_by(f64::total_cmp);
+    starts.dedup();
+    let mut prev = t.setpoint.initial;
+    let biggest = t.setpoint.steps.iter().fold(0.0f64, |b, &(_, r)| {
+        let d = (r - prev).abs();
+        prev = r;
+        b.max(d)
+    });
+    let tol = (t.settle_band * biggest).max(3.0 * t.noise).max(1e-9);
+    let mut out = Vec::new();
+    for (i, &t0) in starts.iter().enumerate() {
+        let t1 = starts.get(i + 1).copied().unwrap_or(t.duration);
+        let from = t1 - 0.2 * (t1 - t0);
+        let errs: Vec<f64> = (0..tr.t.len())
+            .filter(|&k| tr.t[k] >= from && tr.t[k] < t1)
+            .map(|k| (tr.r[k] - tr.y[k]).abs())
+            .collect();
+        if !errs.is_empty() && errs.iter().sum::<f64>() / errs.len() as f64 > tol {
+            out.push(t0);
+        }
+    }
+    out
 }
 
 /// Run every controller of the problem (in parallel; results in the file's order).

@@ -24,7 +24,7 @@ fn tank_benchmark_scores_follow_from_the_traces() {
         let iae: f64 =
             tr.y.iter()
                 .zip(&tr.r)
-                .map(|(y, s)| 0.05 * (s - y).abs())
+                .map(|(y, s)| r.entry.ts(p.task.ts) * (s - y).abs())
                 .sum();
         assert!((r.iae.unwrap() - iae).abs() < 1e-9, "{}", r.label);
         assert_eq!(r.constraint_violations, 0, "{}", r.label);
@@ -46,7 +46,22 @@ fn tank_benchmark_scores_follow_from_the_traces() {
                 .fold(0.0, f64::max);
         assert!((r.peak_deviations[0].1 - peak).abs() < 1e-12);
         assert!(peak > 0.05 && peak < 0.3, "{}: {peak}", r.label);
+        // QP statistics exactly for the predictive controllers
+        assert_eq!(r.qp.is_some(), r.label.starts_with("mpc"), "{}", r.label);
+        if let Some(q) = &r.qp {
+            assert_eq!(q.solves, tr.t.len(), "{}", r.label);
+            assert_eq!(q.fallbacks, 0);
+        }
     }
+    // METHODS 19.4: successive linearisation beats the model fixed at h = 1 on IAE
+    let iae = |l: &str| {
+        res.iter()
+            .find(|r| r.label.contains(l))
+            .unwrap()
+            .iae
+            .unwrap()
+    };
+    assert!(iae("linearisation=successive") < iae("linearisation=fixed"));
 }
 
 #[test]
@@ -103,7 +118,7 @@ fn run_writes_the_scenario_report_and_exits_1_on_a_refused_controller() {
         assert!(dir.join(f).exists(), "{f}");
     }
     let csv = std::fs::read_to_string(dir.join("scenario.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 4);
+    assert_eq!(csv.lines().count(), 6);
     assert!(csv
         .lines()
         .any(|l| l.contains("nonlinear-imc") && l.contains(",failed,")));
@@ -126,6 +141,17 @@ fn bad_entries_and_files_name_the_field_and_value() {
         ("rule:nosuch", "unknown rule 'nosuch'"),
         ("nonlinear-imc:lambda=1,tau=2", "key 'tau'"),
         ("pid:kc=nan", "pid:kc=nan"),
+        ("mpc:p=10,m=20,lambda=1", "m = 20 must not exceed p = 10"),
+        ("mpc:p=0,m=1,lambda=1", "p = '0'"),
+        (
+            "qdmc:p=10,m=2,lambda=1,linearisation=fixed",
+            "key 'linearisation'",
+        ),
+        ("mpc:p=10,m=2,lambda=0", "lambda = 0"),
+        (
+            "mpc:p=10,m=2,lambda=1,observer=luenberger",
+            "observer = 'luenberger'",
+        ),
     ] {
         let e = parse_entry(spec).unwrap_err();
         assert!(e.contains(needle), "{spec}: {e}");
