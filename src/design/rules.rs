@@ -184,7 +184,7 @@ fn na(rule: Rule, reason: impl Into<String>) -> Result<TuneOutcome, TuneError> {
 
 /// An FOPDT model of the plant: exact or half rule, else fitted to the static gain and the
 /// ultimate point (`|G(j wu)| = K/sqrt(1 + tau^2 wu^2)`, phase `-pi`).
-fn fopdt_model(g: &Plant) -> Result<Reduced, String> {
+pub fn fopdt_model(g: &Plant) -> Result<Reduced, String> {
     match half_rule(g, 1) {
         Ok(r) if r.kind == ReducedKind::Fopdt => return Ok(r),
         Ok(r) => return Ok(r),

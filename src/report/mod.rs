@@ -5,12 +5,19 @@
 //! run never leaves a half-written file. Charts never recompute metrics.
 
 pub mod charts;
+mod html;
+pub mod latex;
 pub mod study;
+pub mod sweep;
+pub mod table;
+
+use html::html_escape;
+pub use html::index_html;
 
 use crate::analysis::{OpenLoop, StepInput};
 use crate::sim::{simulate, SimSettings};
 use crate::studio::eval::{case_controllers, CaseResult, Row};
-use crate::studio::problem::Problem;
+use crate::studio::problem::{Problem, TableLayout};
 use charts::{write_line_chart, LineChart};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -331,6 +338,14 @@ pub fn summary_md(p: &Problem, results: &[CaseResult]) -> String {
             );
         }
     }
+    let tables = table::norm_tables(results);
+    if !tables.is_empty() {
+        s.push_str("\n## Normalised tuning table\n\nK, tau and theta of the plant as the tuning rules see it (exact, or Skogestad's half rule; `table-wide.csv` names the method); GM, PM and Ms of the loop; IAE of a unit load step at the plant input. 4 significant digits; full precision in `table-wide.csv` and `cases.csv`.\n");
+        s.push_str(&match p.report.table {
+            TableLayout::Long => table::long_md(&tables),
+            TableLayout::Wide => table::wide_md(&tables),
+        });
+    }
     if let Some(e) = &p.report.errors {
         s.push('\n');
         s.push_str(&study::summary_table(e, &study::studies(e, results)));
@@ -411,28 +426,6 @@ fn ident_md(results: &[CaseResult]) -> String {
     s
 }
 
-/// The identification table of `index.html`.
-fn ident_html(results: &[CaseResult]) -> String {
-    let mut s = String::from("<h2>Identified models</h2>\n<table><tr>");
-    for h in IDENT_HEADER {
-        let _ = write!(s, "<th>{}</th>", html_escape(h));
-    }
-    s.push_str("</tr>\n");
-    for r in results {
-        for row in r.rows.iter().filter(|x| x.task == "identify") {
-            let cls = if row.failed() { " class=failed" } else { "" };
-            let cells = ident_cells(r, row).map(|c| html_escape(&c.replace('`', "")));
-            let _ = writeln!(
-                s,
-                "<tr{cls}><td class=l>{}</td></tr>",
-                cells.join("</td><td class=l>")
-            );
-        }
-    }
-    s.push_str("</table>\n");
-    s
-}
-
 /// The metric columns of the tuning table (summary and HTML page).
 fn table_metrics(row: &Row) -> [String; 10] {
     [
@@ -448,70 +441,6 @@ fn table_metrics(row: &Row) -> [String; 10] {
         row.overshoot,
     ]
     .map(short)
-}
-
-fn html_escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-}
-
-/// `index.html`: a self-contained page (opens from disk) with the table and the charts.
-pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> String {
-    let mut s = String::from("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>");
-    s.push_str(&html_escape(&p.name));
-    s.push_str("</title><style>body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}td.l,th.l{text-align:left}tr.failed{background:#fde2e2}img{max-width:880px;border:1px solid #ddd;margin:6px}</style></head><body>\n");
-    let _ = writeln!(
-        s,
-        "<h1>{}</h1><p>{}</p>",
-        html_escape(&p.name),
-        html_escape(&p.description)
-    );
-    let _ = writeln!(s, "<p>Files: <a href=\"cases.csv\">cases.csv</a>, <a href=\"cases.json\">cases.json</a>, <a href=\"summary.md\">summary.md</a>, <a href=\"manifest.json\">manifest.json</a>.</p>");
-    // the controller table only where there are controllers (an identification study has none)
-    let tuning = results
-        .iter()
-        .flat_map(|r| &r.rows)
-        .any(|x| is_controller_row(x) && x.task != "identify");
-    if tuning {
-        s.push_str("<table><tr><th class=l>case</th><th class=l>plant</th><th class=l>controller</th><th class=l>status</th><th>Kc</th><th>Ti</th><th>Td</th><th>GM</th><th>GM low</th><th>PM deg</th><th>Ms</th><th>IAE load</th><th>IAE sp</th><th>overshoot</th></tr>\n");
-    }
-    for r in results {
-        for row in r
-            .rows
-            .iter()
-            .filter(|x| is_controller_row(x) && x.task != "identify")
-        {
-            let cls = if row.failed() { " class=failed" } else { "" };
-            let _ = writeln!(
-                s,
-                "<tr{cls}><td class=l>{}</td><td class=l>{}</td><td class=l>{}</td><td class=l title=\"{}\">{}</td><td>{}</td></tr>",
-                html_escape(&r.id),
-                html_escape(&r.expression),
-                html_escape(&row.label),
-                html_escape(row.reason.as_deref().unwrap_or("")),
-                html_escape(&row.status),
-                table_metrics(row).join("</td><td>")
-            );
-        }
-    }
-    if tuning {
-        s.push_str("</table>\n");
-    }
-    if let Some(e) = &p.report.errors {
-        s.push_str(&study::summary_html(e, &study::studies(e, results)));
-    } else if has_ident(results) {
-        s.push_str(&ident_html(results));
-    }
-    s.push_str("<h2>Charts</h2>\n");
-    for c in charts {
-        let _ = writeln!(
-            s,
-            "<div><a href=\"charts/{c}.svg\"><img src=\"charts/{c}.png\" alt=\"{c}\"></a></div>"
-        );
-    }
-    s.push_str("</body></html>\n");
-    s
 }
 
 fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, ReportError> {
@@ -558,6 +487,7 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
                 points: vec![],
                 square: false,
                 areas: vec![],
+                ..Default::default()
             },
         )?;
         names.push(name);
@@ -582,7 +512,7 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
             label.clone(),
             (0..600)
                 .map(|i| 1e-2 * 1e4f64.powf(i as f64 / 599.0))
-                .map(|w| (w.log10(), 20.0 * lp.eval(w).norm().log10()))
+                .map(|w| (w, 20.0 * lp.eval(w).norm().log10()))
                 .collect::<Vec<_>>(),
         ));
         if ms0.is_none() {
@@ -612,6 +542,7 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
             points: vec![("-1".into(), (-1.0, 0.0))],
             square: true,
             areas: vec![],
+            ..Default::default()
         },
     )?;
     names.push(name);
@@ -622,12 +553,14 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
         &path,
         &LineChart {
             title: &title,
-            x_label: "log10 frequency (rad/s)",
+            x_label: "frequency (rad/s)",
             y_label: "|L(jw)| (dB)",
             series: bode,
             points: vec![],
             square: false,
             areas: vec![],
+            log_x: true,
+            ..Default::default()
         },
     )?;
     names.push(name);
@@ -699,6 +632,7 @@ fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, 
             points: vec![],
             square: false,
             areas: vec![],
+            ..Default::default()
         },
     )?;
     let mut names = vec![name];
@@ -745,6 +679,7 @@ fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, 
             points: vec![],
             square: true,
             areas,
+            ..Default::default()
         },
     )?;
     names.push(name);
@@ -823,79 +758,10 @@ fn open_loop(g: &crate::model::Plant, t: &[f64], u: &[f64], dt: f64, integrator:
     out
 }
 
-fn sweep_charts(
-    dir: &Path,
-    p: &Problem,
-    results: &[CaseResult],
-) -> Result<Vec<String>, ReportError> {
-    let Some(axis) = p.axes.first() else {
-        return Ok(vec![]);
-    };
-    let mut labels: Vec<String> = Vec::new();
-    for r in results {
-        for row in r.rows.iter().filter(|x| x.controller_spec.is_some()) {
-            if !labels.contains(&row.label) {
-                labels.push(row.label.clone());
-            }
-        }
-    }
-    let metrics: [(&str, &str, fn(&Row) -> Option<f64>); 5] = [
-        ("kc", "Kc (ideal form)", |r| r.kc),
-        ("ti", "Ti (s)", |r| r.ti),
-        ("td", "Td (s)", |r| r.td),
-        ("iae-load", "IAE of a unit load step", |r| r.iae_load),
-        ("ms", "Ms", |r| r.ms),
-    ];
-    // a logarithmic axis where the sweep spans decades
-    let xs: Vec<f64> = results
-        .iter()
-        .filter_map(|r| r.params.iter().find(|(k, _)| k == axis).map(|p| p.1))
-        .collect();
-    let (xmin, xmax) = xs
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-            (a.min(x), b.max(x))
-        });
-    let logx = xmin > 0.0 && xmax / xmin > 20.0;
-    let x_label = if logx {
-        format!("log10 {axis}")
-    } else {
-        axis.clone()
-    };
-    let mut names = Vec::new();
-    for (tag, ylab, f) in metrics {
-        let series: Vec<(String, Vec<(f64, f64)>)> = labels
-            .iter()
-            .map(|l| {
-                let pts = results
-                    .iter()
-                    .filter_map(|r| {
-                        let x = r.params.iter().find(|(k, _)| k == axis)?.1;
-                        let row = r.rows.iter().find(|x| &x.label == l && !x.failed())?;
-                        f(row).map(|y| (if logx { x.log10() } else { x }, y))
-                    })
-                    .collect();
-                (l.clone(), pts)
-            })
-            .collect();
-        let name = format!("sweep-{tag}");
-        let path = dir.join(&name);
-        let title = format!("{ylab} against {axis}");
-        chart(
-            &path,
-            &LineChart {
-                title: &title,
-                x_label: &x_label,
-                y_label: ylab,
-                series,
-                points: vec![],
-                square: false,
-                areas: vec![],
-            },
-        )?;
-        names.push(name);
-    }
-    Ok(names)
+/// Whether the report draws the small multiples of the load responses (more cases than
+/// `case_charts`), so that the studio keeps the responses in the results.
+pub fn keeps_responses(p: &Problem) -> bool {
+    p.report.charts && p.cases.len() > p.report.case_charts
 }
 
 /// Write one chart (SVG and PNG), naming the file in the error.
@@ -917,6 +783,17 @@ pub fn write_report(
     let json = serde_json::to_string_pretty(results).unwrap_or_default();
     write_atomic(&dir.join("cases.json"), json.as_bytes())?;
     write_atomic(&dir.join("summary.md"), summary_md(p, results).as_bytes())?;
+    let tables = table::norm_tables(results);
+    if !tables.is_empty() {
+        write_atomic(
+            &dir.join("table-wide.csv"),
+            table::wide_csv(results, &tables).as_bytes(),
+        )?;
+        write_atomic(
+            &dir.join("table.tex"),
+            latex::table_tex(&p.name, &tables, p.report.table).as_bytes(),
+        )?;
+    }
     let mut charts = Vec::new();
     if p.report.charts {
         let cdir = dir.join("charts");
@@ -932,7 +809,10 @@ pub fn write_report(
                 &study::studies(e, results),
             )?);
         }
-        charts.extend(sweep_charts(&cdir, p, results)?);
+        charts.extend(sweep::sweep_charts(&cdir, p, results)?);
+        if keeps_responses(p) {
+            charts.extend(sweep::small_multiples(&cdir, results)?);
+        }
         for r in results.iter().take(p.report.case_charts) {
             charts.extend(case_charts(&cdir, p, r)?);
             charts.extend(ident_charts(&cdir, p, r)?);

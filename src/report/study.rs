@@ -338,6 +338,7 @@ pub fn error_charts(
                     points: vec![],
                     square: false,
                     areas,
+                    ..Default::default()
                 },
             )?;
             names.push(name);

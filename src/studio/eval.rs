@@ -81,6 +81,10 @@ pub struct Row {
     pub support_high: Option<f64>,
     pub band_relative: Option<f64>,
     pub validation_note: Option<String>,
+    /// The response `(t, y)` to the unit load step, about 48 points at 4 significant digits,
+    /// for the small-multiples chart (kept where the report draws it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub load_response: Option<Vec<(f64, f64)>>,
 }
 
 impl Row {
@@ -105,6 +109,75 @@ pub struct CaseResult {
     #[serde(default)]
     pub plant_id: String,
     pub rows: Vec<Row>,
+    /// The low-order model that normalised tuning tables divide by (cases with controllers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub norm: Option<NormModel>,
+}
+
+/// Kinds of [`NormModel`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NormKind {
+    /// `K exp(-theta s)/(tau s + 1)`
+    Fopdt,
+    /// `K exp(-theta s)/s` (K the velocity gain; no tau)
+    Integrating,
+    /// `K exp(-theta s)/(tau s - 1)`
+    UnstableFopdt,
+}
+
+/// The gain, time constant and delay of a case's plant as the tuning rules see it: exact when
+/// the plant has that form, else Skogestad's half rule (or the rules' FOPDT fit to the static
+/// gain and the ultimate point).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NormModel {
+    pub kind: NormKind,
+    pub k: f64,
+    pub tau: Option<f64>,
+    pub theta: f64,
+    /// `exact`, `half-rule`, or the fit's name.
+    pub method: String,
+}
+
+/// The [`NormModel`] of a plant, where it has one.
+pub fn norm_model(g: &Plant) -> Option<NormModel> {
+    use crate::model::reduce::ReducedKind;
+    let r = match crate::design::rules::fopdt_model(g) {
+        Ok(r) => r,
+        Err(_) => crate::model::reduce::as_unstable_fopdt(g)?,
+    };
+    let (kind, tau) = match r.kind {
+        ReducedKind::Fopdt => (NormKind::Fopdt, Some(r.tau1)),
+        ReducedKind::Ipdt => (NormKind::Integrating, None),
+        ReducedKind::UnstableFopdt => (NormKind::UnstableFopdt, Some(r.tau1)),
+        _ => return None,
+    };
+    let ok = r.gain.is_finite() && r.theta.is_finite() && tau.is_none_or(|t| t > 0.0);
+    ok.then(|| NormModel {
+        kind,
+        k: r.gain,
+        tau,
+        theta: r.theta,
+        method: r.method.clone(),
+    })
+}
+
+/// About `n` points of `(t, y)`, evenly spaced in time, at 4 significant digits.
+fn thin(t: &[f64], y: &[f64], n: usize) -> Vec<(f64, f64)> {
+    let r4 = |x: f64| format!("{x:.3e}").parse().unwrap_or(x);
+    let step = (t.len() / n).max(1);
+    let mut v: Vec<(f64, f64)> = t
+        .iter()
+        .zip(y)
+        .step_by(step)
+        .map(|(a, b)| (r4(*a), r4(*b)))
+        .collect();
+    if let (Some(a), Some(b)) = (t.last(), y.last()) {
+        if t.len() > 1 && (t.len() - 1) % step != 0 {
+            v.push((r4(*a), r4(*b)));
+        }
+    }
+    v
 }
 
 fn finite(x: f64) -> Option<f64> {
@@ -153,10 +226,15 @@ pub fn measure(case: &Case, c: &Controller, row: &mut Row) {
         }
     }
     let s = SimSettings::default();
-    if let Ok(r) = simulate(c, &case.plant, StepInput::Load, &s) {
+    let rec = SimSettings {
+        record: true,
+        ..Default::default()
+    };
+    if let Ok(r) = simulate(c, &case.plant, StepInput::Load, &rec) {
         row.iae_load = r.iae;
         row.ise_load = r.ise;
         row.itae_load = r.itae;
+        row.load_response = r.trace.map(|tr| thin(&tr.t, &tr.y, 48));
     }
     if let Ok(r) = simulate(c, &case.plant, StepInput::Setpoint, &s) {
         row.iae_setpoint = r.iae;
@@ -290,6 +368,11 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
             }
         }
     }
+    let norm = if rows.iter().any(|r| r.kc.is_some()) {
+        norm_model(&case.plant)
+    } else {
+        None
+    };
     CaseResult {
         index,
         id: case.id.clone(),
@@ -298,6 +381,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
         settings: case.settings.clone(),
         plant_id: case.plant_id.clone(),
         rows,
+        norm,
     }
 }
 

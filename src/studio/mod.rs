@@ -233,6 +233,7 @@ pub fn evaluate_guarded(index: usize, case: &problem::Case, tasks: &[problem::Ta
                     reason: Some(format!("internal error, the case was abandoned: {msg}")),
                     ..Default::default()
                 }],
+                norm: None,
             }
         }
     }
@@ -246,6 +247,8 @@ fn clear_studio_files(dir: &Path) {
         "cases.json",
         "summary.md",
         "index.html",
+        "table-wide.csv",
+        "table.tex",
     ] {
         let _ = std::fs::remove_file(dir.join(f));
     }
@@ -335,7 +338,10 @@ pub fn run_observed(
     let done: Vec<Result<CaseResult, StudioError>> = pool.install(|| {
         todo.par_iter()
             .map(|&i| {
-                let r = evaluate_guarded(i, &p.cases[i], p.tasks_for(&p.cases[i]));
+                let mut r = evaluate_guarded(i, &p.cases[i], p.tasks_for(&p.cases[i]));
+                if !crate::report::keeps_responses(p) {
+                    r.rows.iter_mut().for_each(|x| x.load_response = None);
+                }
                 write_case(out, &hash, &r)?;
                 observer.case_done();
                 Ok(r)

@@ -20,6 +20,7 @@
 //!
 //! [report]
 //! case_charts = 12                     # per-case charts for the first K cases
+//! table = "wide"                       # normalised tuning table: "long" (default) or "wide"
 //! ```
 
 use crate::controller::{Controller, PidForm};
@@ -191,6 +192,8 @@ struct RawReport {
     charts: Option<bool>,
     case_charts: Option<usize>,
     errors: Option<Spanned<RawErrors>>,
+    table: Option<Spanned<String>>,
+    ms_bound: Option<Spanned<f64>>,
 }
 
 #[derive(Deserialize, Debug)]
@@ -241,10 +244,11 @@ impl SettingValue {
             SettingValue::Text(s) => s.clone(),
         }
     }
-    /// The fragment of a case id: `noise0p02` for numbers, the word itself for words.
-    fn id_fragment(&self, name: &str) -> String {
+    /// The fragment of a case id: `noise=0.02` for numbers (to `digits` significant digits),
+    /// the word itself for words.
+    fn id_fragment(&self, name: &str, digits: usize) -> String {
         match self {
-            SettingValue::Num(x) => format!("{name}{}", id_num(*x)),
+            SettingValue::Num(x) => format!("{name}={}", id_num(*x, digits)),
             SettingValue::Text(s) => s
                 .chars()
                 .map(|c| {
@@ -323,6 +327,21 @@ pub struct ReportSettings {
     pub case_charts: usize,
     /// Identification-error charts against a task-setting axis.
     pub errors: Option<ErrorChart>,
+    /// The layout of the normalised tuning table (`summary.md`, `index.html`, `table.tex`).
+    pub table: TableLayout,
+    /// The Ms bound of the best-method map (default: the tightest `ms<=` constraint of the
+    /// design tasks, else 1.4).
+    pub ms_bound: f64,
+}
+
+/// `[report] table`: `"long"` (one row per case and controller, the default) or `"wide"` (one
+/// row per sweep point, a column group per rule or method).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TableLayout {
+    #[default]
+    Long,
+    Wide,
 }
 
 /// A resolved problem.
@@ -341,6 +360,8 @@ pub struct Problem {
     pub report: ReportSettings,
     /// The sweep axes in order (for sweep charts).
     pub axes: Vec<String>,
+    /// The sweep axes given as `logspace` (charts draw them on logarithmic axes).
+    pub log_axes: Vec<String>,
     /// The file's text (kept in the manifest so that shards can be merged).
     pub source: String,
     pub file: String,
@@ -379,10 +400,32 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-/// A readable id fragment for a number: 0.5 -> "0p5", -1 -> "m1".
-pub fn id_num(x: f64) -> String {
-    let s = format!("{}", crate::controller::round_sig(x));
-    s.replace('-', "m").replace('.', "p").replace('+', "")
+/// A case-id number: `x` rounded to `digits` significant digits, written as the shortest
+/// decimal of the rounded value: `id_num(0.177827941004, 4) == "0.1778"`, `id_num(-1.0, 4) ==
+/// "-1"`. Safe in file names.
+pub fn id_num(x: f64, digits: usize) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{}", if x == 0.0 { 0.0 } else { x });
+    }
+    let r: f64 = format!("{x:.*e}", digits.clamp(1, 17) - 1)
+        .parse()
+        .unwrap_or(x);
+    format!("{r}")
+}
+
+/// The fewest significant digits (at least 4, at most 12) at which [`id_num`] tells the
+/// distinct `values` of an axis apart: ids depend on the axis alone, so they are stable.
+pub fn id_digits(values: &[f64]) -> usize {
+    let distinct = |v: Vec<String>| {
+        let mut v = v;
+        v.sort();
+        v.dedup();
+        v.len()
+    };
+    let n = distinct(values.iter().map(|v| format!("{v:e}")).collect());
+    (4..12)
+        .find(|&d| distinct(values.iter().map(|v| id_num(*v, d)).collect()) == n)
+        .unwrap_or(12)
 }
 
 fn axis_values(ctx: &Ctx, name: &str, ax: &Spanned<RawAxis>) -> Result<Vec<f64>, ProblemFileError> {
@@ -539,6 +582,7 @@ fn resolve_cases(
         }
         let mut grid: Vec<Vec<(String, f64)>> = vec![vec![]];
         let names: Vec<String> = p.axes.keys().cloned().collect();
+        let mut digits = BTreeMap::new();
         for (name, ax) in &p.axes {
             if !t.get_ref().contains(&format!("{{{name}}}")) {
                 return Err(ctx.err(
@@ -547,6 +591,7 @@ fn resolve_cases(
                 ));
             }
             let vals = axis_values(ctx, name, ax)?;
+            digits.insert(name.clone(), id_digits(&vals));
             grid = grid
                 .into_iter()
                 .flat_map(|row| {
@@ -581,9 +626,9 @@ fn resolve_cases(
             })?;
             let id = params
                 .iter()
-                .map(|(n, v)| format!("{n}{}", id_num(*v)))
+                .map(|(n, v)| format!("{n}={}", id_num(*v, digits[n])))
                 .collect::<Vec<_>>()
-                .join("-");
+                .join("_");
             cases.push(Case {
                 plant_id: id.clone(),
                 id,
@@ -1368,14 +1413,26 @@ fn expand_task_grid(
     }
     let mut cases = Vec::with_capacity(points * plants.len());
     let mut seen = std::collections::HashSet::new();
+    let digits: Vec<usize> = axes
+        .iter()
+        .map(|a| {
+            id_digits(
+                &a.values
+                    .iter()
+                    .filter_map(|v| v.as_f64())
+                    .collect::<Vec<_>>(),
+            )
+        })
+        .collect();
     for c in plants {
         for (k, point) in grid.iter().enumerate() {
             let frag = point
                 .iter()
-                .map(|(n, v)| v.id_fragment(n))
+                .zip(&digits)
+                .map(|((n, v), d)| v.id_fragment(n, *d))
                 .collect::<Vec<_>>()
-                .join("-");
-            let id = format!("{}-{frag}", c.id);
+                .join("_");
+            let id = format!("{}_{frag}", c.id);
             if !seen.insert(id.clone()) {
                 return Err(ctx.err(
                     spans[0].clone(),
@@ -1443,6 +1500,14 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
         raw.plants.span(),
         settings.max_cases,
     )?;
+    let log_axes: Vec<String> = raw
+        .plants
+        .get_ref()
+        .axes
+        .iter()
+        .filter(|(_, a)| a.get_ref().logspace.is_some())
+        .map(|(n, _)| n.clone())
+        .collect();
     let mut tasks = raw
         .tasks
         .iter()
@@ -1511,6 +1576,29 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
             })
         }
     };
+    let table = match &raw.report.table {
+        None => TableLayout::Long,
+        Some(t) => match t.get_ref().as_str() {
+            "long" => TableLayout::Long,
+            "wide" => TableLayout::Wide,
+            other => {
+                return Err(ctx.err(
+                    t.span(),
+                    format!("[report] table = \"{other}\": expected \"long\" or \"wide\""),
+                ))
+            }
+        },
+    };
+    let ms_bound = match &raw.report.ms_bound {
+        Some(b) if !(*b.get_ref() > 1.0 && b.get_ref().is_finite()) => {
+            return Err(ctx.err(
+                b.span(),
+                format!("[report] ms_bound = {}: expected a number > 1", b.get_ref()),
+            ))
+        }
+        Some(b) => *b.get_ref(),
+        None => design_ms_bound(&tasks).unwrap_or(1.4),
+    };
     Ok(Problem {
         name,
         description: raw.meta.description,
@@ -1523,11 +1611,28 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
             charts: raw.report.charts.unwrap_or(true),
             case_charts: raw.report.case_charts.unwrap_or(12),
             errors,
+            table,
+            ms_bound,
         },
         axes,
+        log_axes,
         source: text.to_string(),
         file: file.to_string(),
     })
+}
+
+/// The tightest `ms<=` constraint of the design tasks.
+fn design_ms_bound(tasks: &[Task]) -> Option<f64> {
+    tasks
+        .iter()
+        .filter_map(|t| match t {
+            Task::Design { spec, .. } => Some(&spec.constraints),
+            _ => None,
+        })
+        .flatten()
+        .filter(|c| c.quantity == crate::design::problem::Quantity::Ms)
+        .map(|c| c.bound)
+        .min_by(f64::total_cmp)
 }
 
 /// Split a CSV line with double-quoted fields.
@@ -1554,4 +1659,39 @@ pub fn text_hash(text: &str) -> String {
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
     format!("{h:016x}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn case_ids_are_short_decimals_that_tell_the_values_apart() {
+        assert_eq!(id_num(0.177827941004, 4), "0.1778");
+        assert_eq!(id_num(10.0, 4), "10");
+        assert_eq!(id_num(-0.5, 4), "-0.5");
+        assert_eq!(id_num(0.0, 4), "0");
+        let vals = [0.1, 0.177827941004, 0.316227766017, 1.0];
+        assert_eq!(id_digits(&vals), 4);
+        // a collision at 4 digits takes more
+        assert_eq!(id_digits(&[1.00001, 1.00002]), 6);
+        assert_eq!(id_num(1.00002, 6), "1.00002");
+        assert_eq!(id_digits(&[1.0, 1.0]), 4);
+    }
+
+    #[test]
+    fn template_case_ids_read_name_equals_value() {
+        let p = parse_problem(
+            "t.toml",
+            "[meta]\nname = \"t\"\n[plants]\ntemplate = \"exp(-{theta}s)/({tau}s+1)\"\naxes.theta = { logspace = [0.1, 10.0, 5] }\naxes.tau = { values = [1.0, 2.5] }\n[[tasks]]\nkind = \"tune\"\nrules = [\"simc\"]\n",
+        )
+        .unwrap();
+        let ids: Vec<&str> = p.cases.iter().map(|c| c.id.as_str()).collect();
+        assert_eq!(ids[0], "tau=1_theta=0.1");
+        assert_eq!(ids[1], "tau=1_theta=0.3162");
+        assert_eq!(ids[9], "tau=2.5_theta=10");
+        assert_eq!(p.log_axes, vec!["theta".to_string()]);
+        assert_eq!(p.report.table, TableLayout::Long);
+        assert_eq!(p.report.ms_bound, 1.4);
+    }
 }

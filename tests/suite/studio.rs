@@ -150,7 +150,7 @@ fn quickstart_report_has_charts_and_the_amigo_batch_its_133_plants() {
         }
     }
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
-    assert!(html.contains("charts/load-fopdt.png") && html.contains("<table>"));
+    assert!(html.contains("charts/load-fopdt.png") && html.contains("<table class=sortable"));
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(m["resolved"]["cases"].as_array().unwrap().len(), 3);
@@ -573,7 +573,7 @@ fn noise_study_sweeps_task_settings_deterministically() {
         .collect();
     assert_eq!(rows.len(), 6 * 6 * 20 * 2);
     assert!(
-        rows[0][id].starts_with("fopdt-noise0-seed1-plain"),
+        rows[0][id].starts_with("fopdt_noise=0_seed=1_plain"),
         "{}",
         rows[0][id]
     );
@@ -589,7 +589,7 @@ fn noise_study_sweeps_task_settings_deterministically() {
             }
         }
         if r[noise] == "0.1" {
-            let plant = r[id].split("-noise").next().unwrap().to_string();
+            let plant = r[id].split("_noise").next().unwrap().to_string();
             theta
                 .entry((plant, r[ls].clone()))
                 .or_default()
@@ -678,7 +678,7 @@ fn task_sweeps_shard_merge_and_resume_like_plant_sweeps() {
     let text = csv(&full);
     assert_eq!(text.lines().count(), 1 + 2 * 2 * 2 * 2);
     assert!(
-        text.contains("\na-noise0p03-seed2-bias-compensated,"),
+        text.contains("\na_noise=0.03_seed=2_bias-compensated,"),
         "{text}"
     );
     let (s1, s2) = (d.join("s1"), d.join("s2"));
@@ -699,7 +699,7 @@ fn task_sweeps_shard_merge_and_resume_like_plant_sweeps() {
     assert_eq!(code, 0, "{err}");
     assert_eq!(csv(&merged), text);
     // resume: drop two case files, the rerun rebuilds the same rows
-    for id in ["a-noise0-seed1-plain", "b-noise0p03-seed2-plain"] {
+    for id in ["a_noise=0_seed=1_plain", "b_noise=0.03_seed=2_plain"] {
         std::fs::remove_file(full.join("cases").join(format!("{id}.json"))).unwrap();
     }
     assert_eq!(
@@ -819,4 +819,279 @@ fn problem_files_take_the_full_spec_grammar() {
     );
     let extra = num(&rs[1], "iae_setpoint") - num(&rs[0], "iae_setpoint");
     assert!((extra - 2.0).abs() < 1e-4, "{extra}");
+}
+
+/// A CSV file read by a CSV parser: the header and the records as maps.
+fn csv_maps(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let mut r = ::csv::Reader::from_path(path).unwrap();
+    let head = r.headers().unwrap().clone();
+    r.records()
+        .map(|rec| {
+            let rec = rec.unwrap();
+            head.iter()
+                .zip(rec.iter())
+                .map(|(h, v)| (h.to_string(), v.to_string()))
+                .collect()
+        })
+        .collect()
+}
+
+fn f(m: &std::collections::BTreeMap<String, String>, k: &str) -> f64 {
+    m.get(k)
+        .unwrap_or_else(|| panic!("no column {k}"))
+        .parse()
+        .unwrap_or_else(|_| panic!("{k} = '{}' is not a number", m[k]))
+}
+
+/// Run a problem body in a fresh folder; the report folder.
+fn run_body(name: &str, body: &str) -> PathBuf {
+    let d = tmp(name);
+    let file = d.join(format!("{name}.toml"));
+    std::fs::write(&file, body).unwrap();
+    let out = d.join("out");
+    let (code, err) = run(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--threads",
+        "2",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    out
+}
+
+const SIMC_TABLE: &str = "[meta]\nname = \"simc-table\"\n[plants]\ntemplate = \"exp(-{theta}s)/(s+1)\"\naxes.theta = { logspace = [0.01, 10.0, 7] }\n[[tasks]]\nkind = \"tune\"\nrules = [\"simc\", \"amigo\"]\nstructure = \"pid\"\n[report]\ntable = \"wide\"\ncase_charts = 1\n";
+
+/// Issue 16: the normalised wide table of SIMC on exp(-theta s)/(s+1) is Skogestad's
+/// K Kc = 0.5 tau/theta, Ti/tau = min(1, 8 theta/tau) at every row; one row per sweep point with
+/// the numbers of the long `cases.csv`; readable case ids.
+#[test]
+fn normalised_wide_table_reproduces_simc_and_the_long_table() {
+    let out = run_body("simc-table", SIMC_TABLE);
+    let wide = csv_maps(&out.join("table-wide.csv"));
+    let long = rows(&out);
+    assert_eq!(wide.len(), 7, "one row per sweep point");
+    let mut ids: Vec<&String> = wide.iter().map(|r| &r["case_id"]).collect();
+    ids.dedup();
+    assert_eq!(ids.len(), 7);
+    assert_eq!(wide[0]["case_id"], "theta=0.01");
+    assert_eq!(wide[1]["case_id"], "theta=0.03162");
+    let mut branches = (0, 0);
+    for w in &wide {
+        assert_eq!(w["model_kind"], "fopdt");
+        let (k, tau, theta) = (f(w, "k"), f(w, "tau"), f(w, "theta"));
+        let r = theta / tau;
+        assert!((f(w, "theta_over_tau") - r).abs() < 1e-9 * r);
+        let kkc = f(w, "simc:k_kc");
+        assert!((kkc - 0.5 / r).abs() < 1e-9 * kkc, "{w:?}");
+        let ti = f(w, "simc:ti_norm");
+        assert!((ti - (8.0 * r).min(1.0)).abs() < 1e-9, "{w:?}");
+        if 8.0 * r < 1.0 {
+            branches.0 += 1;
+        } else {
+            branches.1 += 1;
+        }
+        // the same numbers as the long table
+        for label in ["simc", "amigo"] {
+            let l = long
+                .iter()
+                .find(|x| x["case_id"] == w["case_id"] && x["label"] == label)
+                .unwrap();
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-10 * a.abs().max(1.0);
+            assert!(close(f(w, &format!("{label}:k_kc")), k * f(l, "kc")));
+            assert!(close(f(w, &format!("{label}:ti_norm")), f(l, "ti") / tau));
+            assert!(close(f(w, &format!("{label}:td_norm")), f(l, "td") / tau));
+            for (a, b) in [("ms", "ms"), ("iae_load", "iae_load"), ("pm_deg", "pm_deg")] {
+                assert_eq!(w[&format!("{label}:{a}")], l[b]);
+            }
+        }
+    }
+    assert!(branches.0 >= 2 && branches.1 >= 2, "{branches:?}");
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(md.contains("## Normalised tuning table") && md.contains("simc: K Kc"));
+    assert!(md.contains("| theta=0.01 |"), "{md}");
+}
+
+/// The numbers of a `table.tex` body row: the cells after the first, `$` and `\times 10^{e}`
+/// undone (`--` is none).
+fn tex_numbers(line: &str) -> (String, Vec<Option<f64>>) {
+    let line = line.trim_end().trim_end_matches("\\\\").trim();
+    let mut cells = line.split(" & ");
+    let first = cells.next().unwrap().replace("\\_", "_");
+    let nums = cells
+        .map(|c| {
+            let c = c.trim().trim_matches('$');
+            if c == "--" {
+                return None;
+            }
+            let c = c.replace("\\times 10^{", "e").replace('}', "");
+            Some(c.parse::<f64>().unwrap_or_else(|_| panic!("cell '{c}'")))
+        })
+        .collect();
+    (first, nums)
+}
+
+/// Issue 16: `table.tex` has the CSV's numbers (to 4 significant digits) and compiles in a
+/// minimal document when pdflatex is installed.
+#[test]
+fn table_tex_has_the_csv_numbers_and_compiles() {
+    let out = run_body("simc-tex", SIMC_TABLE);
+    let tex = std::fs::read_to_string(out.join("table.tex")).unwrap();
+    assert!(tex.contains("\\toprule") && tex.contains("\\cmidrule(lr)") && tex.contains("(s)"));
+    let wide = csv_maps(&out.join("table-wide.csv"));
+    let body: Vec<&str> = tex
+        .lines()
+        .skip_while(|l| *l != "\\midrule")
+        .skip(1)
+        .take_while(|l| *l != "\\bottomrule")
+        .collect();
+    assert_eq!(body.len(), wide.len());
+    let keys = ["k_kc", "ti_norm", "td_norm", "ms", "iae_load"];
+    for (line, w) in body.iter().zip(&wide) {
+        let (id, nums) = tex_numbers(line);
+        assert_eq!(id, w["case_id"]);
+        let mut want = vec![
+            f(w, "k"),
+            f(w, "tau"),
+            f(w, "theta"),
+            f(w, "theta_over_tau"),
+        ];
+        for m in ["simc", "amigo"] {
+            want.extend(keys.iter().map(|k| f(w, &format!("{m}:{k}"))));
+        }
+        assert_eq!(nums.len(), want.len(), "{line}");
+        for (got, want) in nums.iter().zip(&want) {
+            let got = got.unwrap();
+            assert!(
+                (got - want).abs() <= 5e-4 * want.abs(),
+                "{line}: {got} against {want}"
+            );
+        }
+    }
+    let has_latex = Command::new("pdflatex")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has_latex {
+        eprintln!("pdflatex not installed: table.tex not compiled");
+        return;
+    }
+    let doc = out.join("doc.tex");
+    std::fs::write(
+        &doc,
+        "\\documentclass{article}\n\\usepackage{booktabs}\n\\usepackage[landscape,margin=1cm]{geometry}\n\\begin{document}\n\\tiny\n\\input{table.tex}\n\\end{document}\n",
+    )
+    .unwrap();
+    let o = Command::new("pdflatex")
+        .args(["-interaction=nonstopmode", "-halt-on-error", "doc.tex"])
+        .current_dir(&out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success() && out.join("doc.pdf").exists(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+}
+
+fn valid_svg(path: &Path) -> String {
+    let svg = std::fs::read_to_string(path).unwrap_or_else(|_| panic!("{}", path.display()));
+    assert!(
+        svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+        "{}",
+        path.display()
+    );
+    svg
+}
+
+/// The texts of an SVG's `<text>` elements, trimmed.
+fn svg_texts(svg: &str) -> Vec<String> {
+    svg.split("</text>")
+        .filter_map(|p| p.rfind('>').map(|i| p[i + 1..].trim().to_string()))
+        .collect()
+}
+
+fn valid_png(path: &Path) {
+    let b = std::fs::read(path).unwrap_or_else(|_| panic!("{}", path.display()));
+    assert!(b.len() > 1000 && b.starts_with(b"\x89PNG\r\n\x1a\n") && &b[12..16] == b"IHDR");
+}
+
+/// Issue 16: sweep charts on a logspace axis have ticks at the decades; the trade-off chart; the
+/// page sorts, filters and links each row to its charts; heat maps and the best-method map of a
+/// two-axis sweep.
+#[test]
+fn charts_have_log_axes_tradeoff_and_heat_maps() {
+    let out = run_body("simc-charts", SIMC_TABLE);
+    let c = out.join("charts");
+    for n in [
+        "sweep-kc",
+        "sweep-ms",
+        "tradeoff",
+        "load-theta=0.01",
+        "cases-load",
+    ] {
+        valid_svg(&c.join(format!("{n}.svg")));
+        valid_png(&c.join(format!("{n}.png")));
+    }
+    let svg = valid_svg(&c.join("sweep-kc.svg"));
+    let texts = svg_texts(&svg);
+    for tick in ["0.01", "0.1", "1", "10"] {
+        assert!(
+            texts.iter().any(|t| t == tick),
+            "no decade tick {tick}: {texts:?}"
+        );
+    }
+    assert!(!texts.iter().any(|t| t == "0.5"), "{texts:?}");
+    assert!(
+        !svg.contains("log10"),
+        "a log axis, not log10 of the values"
+    );
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("class=sortable") && html.contains("class=filter"));
+    assert!(html.contains("<script>") && !html.contains("src=\"http"));
+    assert!(
+        html.contains("href=\"#chart-load-theta=0.01\"")
+            && html.contains("id=\"chart-load-theta=0.01\"")
+    );
+    let two = run_body(
+        "heat",
+        "[meta]\nname = \"heat\"\n[plants]\ntemplate = \"exp(-{theta}s)/((s+1)*({t2}s+1))\"\naxes.theta = { logspace = [0.1, 1.0, 3] }\naxes.t2 = { values = [0.1, 0.5] }\n[[tasks]]\nkind = \"tune\"\nrules = [\"simc\", \"amigo\"]\n[report]\ncase_charts = 0\nms_bound = 1.6\n",
+    );
+    let c = two.join("charts");
+    for n in [
+        "heat-iae-load-simc",
+        "heat-ms-amigo",
+        "heat-kc-simc",
+        "best-method",
+        "tradeoff",
+    ] {
+        valid_svg(&c.join(format!("{n}.svg")));
+        valid_png(&c.join(format!("{n}.png")));
+    }
+    let best = valid_svg(&c.join("best-method.svg"));
+    assert!(best.contains("Ms &lt;= 1.6") || best.contains("Ms <= 1.6"));
+    assert!(svg_texts(&valid_svg(&c.join("heat-ms-simc.svg"))).contains(&"Ms".to_string()));
+}
+
+#[test]
+fn unknown_report_options_name_the_field_and_the_value() {
+    let d = tmp("badtable");
+    let file = d.join("p.toml");
+    std::fs::write(
+        &file,
+        "[meta]\nname = \"p\"\n[plants]\nexpression = \"exp(-s)/(s+1)\"\n[[tasks]]\nkind = \"tune\"\nrules = [\"simc\"]\n[report]\ntable = \"tall\"\n",
+    )
+    .unwrap();
+    let (code, err) = run(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        d.join("o").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("p.toml:9:") && err.contains("table = \"tall\"") && err.contains("\"wide\""),
+        "{err}"
+    );
 }
