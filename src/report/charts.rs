@@ -31,6 +31,8 @@ pub struct LineChart<'a> {
     pub areas: Vec<Area>,
     /// A logarithmic x axis (x > 0; ticks at the decades, minor ticks between).
     pub log_x: bool,
+    /// A logarithmic y axis (y > 0).
+    pub log_y: bool,
     /// A marker at every point (sweep charts).
     pub markers: bool,
     /// Markers without joining lines.
@@ -77,7 +79,12 @@ fn palette(i: usize) -> RGBColor {
 }
 
 fn bounds(c: &LineChart) -> Option<((f64, f64), (f64, f64))> {
-    let lx = |p: (f64, f64)| if c.log_x { (p.0.log10(), p.1) } else { p };
+    let lx = |p: (f64, f64)| {
+        (
+            if c.log_x { p.0.log10() } else { p.0 },
+            if c.log_y { p.1.log10() } else { p.1 },
+        )
+    };
     let pts = c
         .series
         .iter()
@@ -163,14 +170,34 @@ pub fn sig4_text(s: &str) -> String {
     out
 }
 
-/// A legend label cut to fit the panel.
+/// A legend label at 4 significant digits, wrapped to lines that fit the panel (at most 3).
 fn fit_label(s: &str) -> String {
+    const WIDTH: usize = 28;
     let s = sig4_text(s);
-    if s.chars().count() > 30 {
-        format!("{}...", s.chars().take(28).collect::<String>())
-    } else {
-        s
+    let mut lines: Vec<String> = vec![String::new()];
+    for ch in s.chars() {
+        let cur = lines.last_mut().expect("one line");
+        cur.push(ch);
+        let n = cur.chars().count();
+        if n >= WIDTH {
+            // break after the last space or operator of the line, else here
+            let cut = cur
+                .char_indices()
+                .filter(|(_, c)| matches!(c, ' ' | '*' | '/' | '+' | ','))
+                .map(|(i, c)| i + c.len_utf8())
+                .next_back()
+                .filter(|i| *i > WIDTH / 2)
+                .unwrap_or(cur.len());
+            let rest = cur.split_off(cut);
+            lines.push(rest);
+        }
     }
+    if lines.len() > 3 {
+        lines.truncate(3);
+        lines[2].push_str("...");
+    }
+    lines.retain(|l| !l.is_empty());
+    lines.join("\n")
 }
 
 /// The legend entries of a chart: label, colour, kind (0 line, 1 area, 2 cross).
@@ -198,8 +225,8 @@ fn draw_legend<DB: DrawingBackend>(
 ) -> Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     let font = ("sans-serif", 14).into_font().color(&BLACK);
-    for (k, (label, col, kind)) in entries.iter().enumerate() {
-        let y = 60 + 24 * k as i32;
+    let mut y = 60;
+    for (label, col, kind) in entries {
         let col = *col;
         match kind {
             0 => {
@@ -223,8 +250,15 @@ fn draw_legend<DB: DrawingBackend>(
                 .draw(&Cross::new((18, y), 5, col.stroke_width(2)))
                 .map_err(e)?,
         }
-        area.draw(&Text::new(label.clone(), (38, y - 8), font.clone()))
+        for (i, line) in label.lines().enumerate() {
+            area.draw(&Text::new(
+                line.to_string(),
+                (38, y - 8 + 17 * i as i32),
+                font.clone(),
+            ))
             .map_err(e)?;
+        }
+        y += 24 + 17 * (label.lines().count() as i32 - 1).max(0);
     }
     Ok(())
 }
@@ -255,6 +289,70 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
     (major, minor)
 }
 
+type Chart2d<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The grid, tick marks and labels of a logarithmic axis (the chart in log10 units): decades
+/// labelled, minor ticks at 2..9 x decade.
+fn log_axis<DB: DrawingBackend>(
+    chart: &mut Chart2d<DB>,
+    plot: &DrawingArea<DB, Shift>,
+    along_x: bool,
+    (x0, x1, y0, y1): (f64, f64, f64, f64),
+) -> Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    let (major, minor) = if along_x {
+        log_ticks(x0, x1)
+    } else {
+        log_ticks(y0, y1)
+    };
+    let ends = |v: f64| {
+        if along_x {
+            [(v, y0), (v, y1)]
+        } else {
+            [(x0, v), (x1, v)]
+        }
+    };
+    let font = ("sans-serif", 14).into_font().color(&BLACK);
+    for (vs, grey, len) in [(&minor, 242u8, 4), (&major, 215u8, 8)] {
+        for v in vs {
+            let [a, b] = ends(*v);
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![a, b],
+                    RGBColor(grey, grey, grey).stroke_width(1),
+                )))
+                .map_err(e)?;
+            let (px, py) = chart.backend_coord(&a);
+            let tip = if along_x {
+                (px, py + len)
+            } else {
+                (px - len, py)
+            };
+            plot.draw(&PathElement::new(
+                vec![(px, py), tip],
+                BLACK.stroke_width(1),
+            ))
+            .map_err(e)?;
+        }
+    }
+    for v in &major {
+        let (px, py) = chart.backend_coord(&ends(*v)[0]);
+        let label = super::table::sig4(Some(10f64.powf(*v)));
+        let (w, h) = plot.estimate_text_size(&label, &font).map_err(e)?;
+        let at = if along_x {
+            (px - w as i32 / 2, py + 10)
+        } else {
+            (px - w as i32 - 11, py - h as i32 / 2)
+        };
+        plot.draw(&Text::new(label, at, font.clone())).map_err(e)?;
+    }
+    Ok(())
+}
+
 fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineChart) -> Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
@@ -263,7 +361,10 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineChart) -> Res
     };
     let entries = legend_entries(c);
     let (plot, legend) = root.split_horizontally(W - LEGEND_W);
-    let fmt = |v: &f64| super::table::sig4(Some(*v));
+    // tick values within rounding of zero (-1.11e-16) read 0
+    let snap = |v: f64, span: f64| if v.abs() < 1e-9 * span { 0.0 } else { v };
+    let fmt_x = |v: &f64| super::table::sig4(Some(snap(*v, x1 - x0)));
+    let fmt_y = |v: &f64| super::table::sig4(Some(snap(*v, y1 - y0)));
     let mut chart = ChartBuilder::on(&plot)
         .caption(c.title, ("sans-serif", 20))
         .margin(14)
@@ -278,60 +379,32 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineChart) -> Res
         .axis_desc_style(("sans-serif", 16))
         .light_line_style(RGBColor(238, 238, 238))
         .max_light_lines(4)
-        .x_label_formatter(&fmt)
-        .y_label_formatter(&fmt);
+        .x_label_formatter(&fmt_x)
+        .y_label_formatter(&fmt_y);
     if c.log_x {
         mesh.x_labels(0).disable_x_mesh();
     }
+    if c.log_y {
+        mesh.y_labels(0).disable_y_mesh();
+    }
     mesh.draw().map_err(e)?;
-    if c.log_x {
-        let (major, minor) = log_ticks(x0, x1);
-        let font = ("sans-serif", 14).into_font().color(&BLACK);
-        for x in &minor {
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(*x, y0), (*x, y1)],
-                    RGBColor(242, 242, 242).stroke_width(1),
-                )))
-                .map_err(e)?;
-        }
-        for x in &major {
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(*x, y0), (*x, y1)],
-                    RGBColor(215, 215, 215).stroke_width(1),
-                )))
-                .map_err(e)?;
-        }
-        for (xs, len) in [(&minor, 4), (&major, 8)] {
-            for x in xs {
-                let (px, py) = chart.backend_coord(&(*x, y0));
-                plot.draw(&PathElement::new(
-                    vec![(px, py), (px, py + len)],
-                    BLACK.stroke_width(1),
-                ))
-                .map_err(e)?;
-            }
-        }
-        for x in &major {
-            let (px, py) = chart.backend_coord(&(*x, y0));
-            let label = super::table::sig4(Some(10f64.powf(*x)));
-            let (w, _) = plot.estimate_text_size(&label, &font).map_err(e)?;
-            plot.draw(&Text::new(
-                label,
-                (px - w as i32 / 2, py + 10),
-                font.clone(),
-            ))
-            .map_err(e)?;
+    for (on, along_x) in [(c.log_x, true), (c.log_y, false)] {
+        if on {
+            log_axis(&mut chart, &plot, along_x, (x0, x1, y0, y1))?;
         }
     }
-    let lx = |x: f64| if c.log_x { x.log10() } else { x };
+    let t = |(x, y): (f64, f64)| {
+        (
+            if c.log_x { x.log10() } else { x },
+            if c.log_y { y.log10() } else { y },
+        )
+    };
     for a in &c.areas {
         let col = palette(a.series);
         let pts: Vec<(f64, f64)> = a
             .points
             .iter()
-            .map(|(x, y)| (lx(*x), *y))
+            .map(|p| t(*p))
             .filter(|(x, y)| x.is_finite() && y.is_finite())
             .collect();
         if pts.len() < 3 {
@@ -345,7 +418,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineChart) -> Res
         let col = palette(i);
         let clean: Vec<(f64, f64)> = pts
             .iter()
-            .map(|(x, y)| (lx(*x), *y))
+            .map(|p| t(*p))
             .filter(|(x, y)| x.is_finite() && y.is_finite() && *y >= y0 && *y <= y1)
             .collect();
         if c.markers {
@@ -361,11 +434,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineChart) -> Res
     }
     for (_, p) in &c.points {
         chart
-            .draw_series(std::iter::once(Cross::new(
-                (lx(p.0), p.1),
-                7,
-                BLACK.stroke_width(2),
-            )))
+            .draw_series(std::iter::once(Cross::new(t(*p), 7, BLACK.stroke_width(2))))
             .map_err(e)?;
     }
     draw_legend(&legend, &entries, c.markers)?;

@@ -16,7 +16,7 @@ pub(super) fn html_escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-const STYLE: &str = "body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;font-size:13px;margin-bottom:1em}td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}td.l,th.l{text-align:left}thead th{background:#f3f3f3;cursor:pointer;user-select:none;position:sticky;top:0}thead th[data-dir=asc]::after{content:' \\25B2'}thead th[data-dir=desc]::after{content:' \\25BC'}tr.failed,td.failed{background:#fde2e2}input.filter{margin:4px 0 6px;padding:3px 6px;width:22em}img{max-width:880px;border:1px solid #ddd;margin:6px}.wrap{overflow-x:auto}a.c{margin-right:4px}";
+const STYLE: &str = "body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;font-size:13px;margin-bottom:1em}td,th{border:1px solid #ccc;padding:3px 6px;text-align:right;white-space:nowrap}td.l,th.l{text-align:left}thead th{background:#f3f3f3;cursor:pointer;user-select:none;position:sticky;top:0}thead th[data-dir=asc]::after{content:' \\25B2'}thead th[data-dir=desc]::after{content:' \\25BC'}tr.failed,td.failed{background:#fde2e2}input.filter{margin:4px 0 6px;padding:3px 6px;width:22em}img{max-width:880px;border:1px solid #ddd;margin:6px}.wrap{overflow-x:auto}a.c{margin-right:4px}";
 
 /// Sorting (numbers numerically, missing values last) and filtering, for every
 /// `table.sortable` and `input.filter`.
@@ -244,9 +244,6 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
         .iter()
         .flat_map(|r| &r.rows)
         .any(|x| is_controller_row(x) && x.task != "identify");
-    if tuning {
-        tuning_table(&mut s, results, charts);
-    }
     if !tables.is_empty() {
         s.push_str("<h2>Normalised tuning table</h2>\n<p>K, tau and theta of the plant as the rules see it (exact, or Skogestad's half rule); GM, PM, Ms of the loop; IAE of a unit load step at the plant input. Click a header to sort.</p>\n");
     }
@@ -256,6 +253,12 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
             TableLayout::Long => norm_long(&mut s, k, t, charts),
             TableLayout::Wide => norm_wide(&mut s, k, t, charts),
         }
+    }
+    if tuning {
+        if !tables.is_empty() {
+            s.push_str("<h2>Tuning table</h2>\n<p>Ideal-form PID parameters; margins of the loop; IAE of unit load (plant input) and set-point steps.</p>\n");
+        }
+        tuning_table(&mut s, results, charts);
     }
     if let Some(e) = &p.report.errors {
         s.push_str(&super::study::summary_html(

@@ -36,6 +36,15 @@ fn methods(results: &[CaseResult]) -> Vec<String> {
     labels
 }
 
+/// A logarithmic y axis for positive values that span more than a factor of 20.
+fn spans_decades(series: &[(String, Vec<(f64, f64)>)]) -> bool {
+    let ys = series.iter().flat_map(|s| s.1.iter().map(|p| p.1));
+    let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+        (a.min(y), b.max(y))
+    });
+    lo > 0.0 && hi / lo > 20.0
+}
+
 fn param(r: &CaseResult, axis: &str) -> Option<f64> {
     r.params.iter().find(|(k, _)| k == axis).map(|p| p.1)
 }
@@ -100,7 +109,7 @@ fn line_charts(
     let log_x = lo > 0.0 && (p.log_axes.contains(axis) || hi / lo > 20.0);
     let mut names = Vec::new();
     for (tag, ylab, f) in metrics() {
-        let series = labels
+        let series: Vec<(String, Vec<(f64, f64)>)> = labels
             .iter()
             .map(|l| {
                 let pts = results
@@ -110,6 +119,7 @@ fn line_charts(
                 (l.clone(), pts)
             })
             .collect();
+        let log_y = spans_decades(&series);
         let name = format!("sweep-{tag}");
         let title = format!("{ylab} against {axis}");
         chart(
@@ -120,6 +130,7 @@ fn line_charts(
                 y_label: ylab,
                 series,
                 log_x,
+                log_y,
                 markers: true,
                 ..Default::default()
             },
@@ -167,6 +178,7 @@ fn tradeoff(
             title: &title,
             x_label: "Ms (maximum sensitivity)",
             y_label: "IAE of a unit load step",
+            log_y: spans_decades(&series),
             series,
             markers: true,
             points_only: p.axes.len() != 1,

@@ -81,7 +81,7 @@ pub struct Row {
     pub support_high: Option<f64>,
     pub band_relative: Option<f64>,
     pub validation_note: Option<String>,
-    /// The response `(t, y)` to the unit load step, about 48 points at 4 significant digits,
+    /// The response `(t, y)` to the unit load step, about 32 points at 4 significant digits,
     /// for the small-multiples chart (kept where the report draws it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub load_response: Option<Vec<(f64, f64)>>,
@@ -234,7 +234,7 @@ pub fn measure(case: &Case, c: &Controller, row: &mut Row) {
         row.iae_load = r.iae;
         row.ise_load = r.ise;
         row.itae_load = r.itae;
-        row.load_response = r.trace.map(|tr| thin(&tr.t, &tr.y, 48));
+        row.load_response = r.trace.map(|tr| thin(&tr.t, &tr.y, 32));
     }
     if let Ok(r) = simulate(c, &case.plant, StepInput::Setpoint, &s) {
         row.iae_setpoint = r.iae;
