@@ -750,6 +750,9 @@ pub fn write_heat_map(stem: &Path, h: &HeatMap) -> Result<(), String> {
     write_both(stem, &Drawing::Heat(h))
 }
 
+/// A panel of [`Multiples`]: its title and the points of each series (by label index).
+pub type Panel = (String, Vec<(usize, Vec<(f64, f64)>)>);
+
 /// Small multiples: one small panel per case (its title the case id), the same series labels in
 /// every panel and one legend above them.
 #[derive(Default)]
@@ -760,7 +763,7 @@ pub struct Multiples<'a> {
     /// The series labels (colours by index).
     pub labels: Vec<String>,
     /// Per panel: its title and, per label index, the points.
-    pub panels: Vec<(String, Vec<(usize, Vec<(f64, f64)>)>)>,
+    pub panels: Vec<Panel>,
 }
 
 const PANEL_H: u32 = 200;

@@ -7,6 +7,7 @@ use super::table::{model_cells, model_headers, sig4, NormTable, COLS, WIDE_COLS}
 use super::{ident_cells, is_controller_row, table_metrics, IDENT_HEADER};
 use crate::studio::eval::CaseResult;
 use crate::studio::problem::{Problem, TableLayout};
+use std::collections::HashMap;
 use std::fmt::Write as _;
 
 pub(super) fn html_escape(s: &str) -> String {
@@ -70,16 +71,30 @@ fn chart_links(id: &str, charts: &[String]) -> String {
             );
         }
     }
-    if s.is_empty() {
-        if let Some(m) = charts.iter().find(|c| c.starts_with("cases-load")) {
-            let _ = write!(
-                s,
-                "<a class=c href=\"#chart-{}\">responses</a>",
-                html_escape(m)
-            );
-        }
-    }
     s
+}
+
+/// The links of every case: its own charts, else its panel of the small multiples.
+fn all_links(results: &[CaseResult], charts: &[String]) -> HashMap<String, String> {
+    let pages: HashMap<String, String> = super::sweep::multiples_pages(results)
+        .into_iter()
+        .filter(|(_, c)| charts.contains(c))
+        .collect();
+    results
+        .iter()
+        .map(|r| {
+            let mut l = chart_links(&r.id, charts);
+            if l.is_empty() {
+                if let Some(m) = pages.get(&r.id) {
+                    l = format!(
+                        "<a class=c href=\"#chart-{}\">responses</a>",
+                        html_escape(m)
+                    );
+                }
+            }
+            (r.id.clone(), l)
+        })
+        .collect()
 }
 
 fn open_table(s: &mut String, id: &str, head: &str) {
@@ -89,11 +104,11 @@ fn open_table(s: &mut String, id: &str, head: &str) {
     );
 }
 
-fn tuning_table(s: &mut String, results: &[CaseResult], charts: &[String]) {
+fn tuning_table(s: &mut String, results: &[CaseResult], links: &HashMap<String, String>) {
     let head = "<tr><th class=l>case</th><th class=l>plant</th><th class=l>controller</th><th class=l>status</th><th>Kc</th><th>Ti</th><th>Td</th><th>GM</th><th>GM low</th><th>PM deg</th><th>Ms</th><th>IAE load</th><th>IAE sp</th><th>overshoot</th><th class=l>charts</th></tr>";
     open_table(s, "t-tuning", head);
     for r in results {
-        let links = chart_links(&r.id, charts);
+        let links = &links[&r.id];
         for row in r
             .rows
             .iter()
@@ -115,7 +130,7 @@ fn tuning_table(s: &mut String, results: &[CaseResult], charts: &[String]) {
     s.push_str("</tbody></table></div>\n");
 }
 
-fn norm_long(s: &mut String, k: usize, t: &NormTable, charts: &[String]) {
+fn norm_long(s: &mut String, k: usize, t: &NormTable, links: &HashMap<String, String>) {
     let mut head = String::from("<tr><th class=l>case</th>");
     for h in model_headers(t.kind) {
         let _ = write!(head, "<th>{}</th>", html_escape(h));
@@ -128,7 +143,7 @@ fn norm_long(s: &mut String, k: usize, t: &NormTable, charts: &[String]) {
     open_table(s, &format!("t-norm{k}"), &head);
     for c in &t.cases {
         let model: Vec<String> = model_cells(c).into_iter().map(sig4).collect();
-        let links = chart_links(&c.case.id, charts);
+        let links = &links[&c.case.id];
         for e in &c.entries {
             let cls = if e.failed { " class=failed" } else { "" };
             let vals: Vec<String> = e.values.iter().map(|v| sig4(*v)).collect();
@@ -145,7 +160,7 @@ fn norm_long(s: &mut String, k: usize, t: &NormTable, charts: &[String]) {
     s.push_str("</tbody></table></div>\n");
 }
 
-fn norm_wide(s: &mut String, k: usize, t: &NormTable, charts: &[String]) {
+fn norm_wide(s: &mut String, k: usize, t: &NormTable, links: &HashMap<String, String>) {
     let mh = model_headers(t.kind);
     let mut head = format!("<tr><th colspan={}></th>", 1 + mh.len());
     for m in &t.methods {
@@ -185,16 +200,12 @@ fn norm_wide(s: &mut String, k: usize, t: &NormTable, charts: &[String]) {
                 let _ = write!(s, "<td{fc}>{}</td>", sig4(e.and_then(|e| e.values[i])));
             }
         }
-        let _ = writeln!(
-            s,
-            "<td class=l>{}</td></tr>",
-            chart_links(&c.case.id, charts)
-        );
+        let _ = writeln!(s, "<td class=l>{}</td></tr>", links[&c.case.id]);
     }
     s.push_str("</tbody></table></div>\n");
 }
 
-fn ident_table(s: &mut String, results: &[CaseResult], charts: &[String]) {
+fn ident_table(s: &mut String, results: &[CaseResult], links: &HashMap<String, String>) {
     s.push_str("<h2>Identified models</h2>\n");
     let mut head = String::from("<tr>");
     for h in IDENT_HEADER {
@@ -203,7 +214,7 @@ fn ident_table(s: &mut String, results: &[CaseResult], charts: &[String]) {
     head.push_str("<th class=l>charts</th></tr>");
     open_table(s, "t-ident", &head);
     for r in results {
-        let links = chart_links(&r.id, charts);
+        let links = &links[&r.id];
         for row in r.rows.iter().filter(|x| x.task == "identify") {
             let cls = if row.failed() { " class=failed" } else { "" };
             let cells = ident_cells(r, row).map(|c| html_escape(&c.replace('`', "")));
@@ -229,16 +240,17 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
         html_escape(&p.description)
     );
     let tables = super::table::norm_tables(results);
+    let links = all_links(results, charts);
     let mut files = vec!["cases.csv", "cases.json", "summary.md"];
     if !tables.is_empty() {
         files.extend(["table-wide.csv", "table.tex"]);
     }
     files.push("manifest.json");
-    let links: Vec<String> = files
+    let file_links: Vec<String> = files
         .iter()
         .map(|f| format!("<a href=\"{f}\">{f}</a>"))
         .collect();
-    let _ = writeln!(s, "<p>Files: {}.</p>", links.join(", "));
+    let _ = writeln!(s, "<p>Files: {}.</p>", file_links.join(", "));
     // the controller table only where there are controllers (an identification study has none)
     let tuning = results
         .iter()
@@ -250,15 +262,15 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
     for (k, t) in tables.iter().enumerate() {
         let _ = writeln!(s, "<h3>{}</h3>", html_escape(t.title()));
         match p.report.table {
-            TableLayout::Long => norm_long(&mut s, k, t, charts),
-            TableLayout::Wide => norm_wide(&mut s, k, t, charts),
+            TableLayout::Long => norm_long(&mut s, k, t, &links),
+            TableLayout::Wide => norm_wide(&mut s, k, t, &links),
         }
     }
     if tuning {
         if !tables.is_empty() {
             s.push_str("<h2>Tuning table</h2>\n<p>Ideal-form PID parameters; margins of the loop; IAE of unit load (plant input) and set-point steps.</p>\n");
         }
-        tuning_table(&mut s, results, charts);
+        tuning_table(&mut s, results, &links);
     }
     if let Some(e) = &p.report.errors {
         s.push_str(&super::study::summary_html(
@@ -266,7 +278,7 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
             &super::study::studies(e, results),
         ));
     } else if super::has_ident(results) {
-        ident_table(&mut s, results, charts);
+        ident_table(&mut s, results, &links);
     }
     s.push_str("<h2>Charts</h2>\n");
     for c in charts {

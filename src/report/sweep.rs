@@ -4,7 +4,7 @@
 //! and case, joined along a one-axis sweep); with two axes, heat maps of Kc, load IAE and Ms per
 //! method and the best-method map (the lowest load IAE with Ms within the bound).
 
-use super::charts::{write_heat_map, write_multiples, HeatMap, LineChart, Multiples};
+use super::charts::{write_heat_map, write_multiples, HeatMap, LineChart, Multiples, Panel};
 use super::{chart, ReportError};
 use crate::studio::eval::{CaseResult, Row};
 use crate::studio::problem::Problem;
@@ -295,11 +295,9 @@ fn heat_maps(
 /// Cases per small-multiples page.
 const PAGE: usize = 36;
 
-/// `cases-load` (`cases-load-2`, ... past 36 cases): the load-step response of every case, one
-/// panel per case, from the responses the studio kept.
-pub fn small_multiples(dir: &Path, results: &[CaseResult]) -> Result<Vec<String>, ReportError> {
-    let labels = methods(results);
-    let panels: Vec<(String, Vec<(usize, Vec<(f64, f64)>)>)> = results
+/// The small-multiples panels: the cases with kept load responses, in order.
+fn panels(results: &[CaseResult], labels: &[String]) -> Vec<Panel> {
+    results
         .iter()
         .filter_map(|r| {
             let series: Vec<(usize, Vec<(f64, f64)>)> = labels
@@ -309,15 +307,36 @@ pub fn small_multiples(dir: &Path, results: &[CaseResult]) -> Result<Vec<String>
                 .collect();
             (!series.is_empty()).then(|| (r.id.clone(), series))
         })
-        .collect();
+        .collect()
+}
+
+/// The name of small-multiples page `k` (0-based).
+fn page_name(k: usize) -> String {
+    if k == 0 {
+        "cases-load".to_string()
+    } else {
+        format!("cases-load-{}", k + 1)
+    }
+}
+
+/// The small-multiples chart that shows each case: `(case id, chart name)`.
+pub fn multiples_pages(results: &[CaseResult]) -> Vec<(String, String)> {
+    panels(results, &methods(results))
+        .into_iter()
+        .enumerate()
+        .map(|(i, (id, _))| (id, page_name(i / PAGE)))
+        .collect()
+}
+
+/// `cases-load` (`cases-load-2`, ... past 36 cases): the load-step response of every case, one
+/// panel per case, from the responses the studio kept.
+pub fn small_multiples(dir: &Path, results: &[CaseResult]) -> Result<Vec<String>, ReportError> {
+    let labels = methods(results);
+    let panels = panels(results, &labels);
     let mut names = Vec::new();
     let pages = panels.len().div_ceil(PAGE);
     for (k, chunk) in panels.chunks(PAGE).enumerate() {
-        let name = if k == 0 {
-            "cases-load".to_string()
-        } else {
-            format!("cases-load-{}", k + 1)
-        };
+        let name = page_name(k);
         let title = if pages > 1 {
             format!("Unit load step responses, page {} of {pages}", k + 1)
         } else {

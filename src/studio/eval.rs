@@ -173,7 +173,7 @@ fn thin(t: &[f64], y: &[f64], n: usize) -> Vec<(f64, f64)> {
         .map(|(a, b)| (r4(*a), r4(*b)))
         .collect();
     if let (Some(a), Some(b)) = (t.last(), y.last()) {
-        if t.len() > 1 && (t.len() - 1) % step != 0 {
+        if t.len() > 1 && !(t.len() - 1).is_multiple_of(step) {
             v.push((r4(*a), r4(*b)));
         }
     }
