@@ -228,10 +228,16 @@ fn heat_maps(
     let (ax, ay) = (p.axes[0].as_str(), p.axes[1].as_str());
     let (x, y) = (grid(results, ax), grid(results, ay));
     let mut names = Vec::new();
-    let maps: [Metric; 3] = [
-        ("kc", "Kc (ideal form)", |r| r.kc),
-        ("iae-load", "IAE of a unit load step", |r| r.iae_load),
-        ("ms", "Ms", |r| r.ms),
+    // tag, name, colour-bar title with the unit (u the plant input, y the output)
+    let maps: [(&str, &str, &str, fn(&Row) -> Option<f64>); 3] = [
+        ("kc", "Kc (ideal form)", "Kc (u/y)", |r| r.kc),
+        (
+            "iae-load",
+            "IAE of a unit load step",
+            "IAE load (y s)",
+            |r| r.iae_load,
+        ),
+        ("ms", "Ms", "Ms (-)", |r| r.ms),
     ];
     let base = HeatMap {
         x_label: ax,
@@ -247,10 +253,10 @@ fn heat_maps(
             s.push('x');
         }
         used.push(s.clone());
-        for (tag, unit, f) in maps {
+        for (tag, what, unit, f) in maps {
             let z = surface(results, (ax, ay), (&x, &y), |r| f(ok_row(r, l)?));
             let name = format!("heat-{tag}-{s}");
-            let title = format!("{unit} of {l} over {ax} and {ay}");
+            let title = format!("{what} of {l} over {ax} and {ay}");
             heat(
                 &dir.join(&name),
                 &HeatMap {

@@ -1071,7 +1071,7 @@ fn charts_have_log_axes_tradeoff_and_heat_maps() {
     }
     let best = valid_svg(&c.join("best-method.svg"));
     assert!(best.contains("Ms &lt;= 1.6") || best.contains("Ms <= 1.6"));
-    assert!(svg_texts(&valid_svg(&c.join("heat-ms-simc.svg"))).contains(&"Ms".to_string()));
+    assert!(svg_texts(&valid_svg(&c.join("heat-ms-simc.svg"))).contains(&"Ms (-)".to_string()));
 }
 
 #[test]
