@@ -11,6 +11,13 @@ use crate::studio::problem::Problem;
 use std::path::Path;
 
 type Metric = (&'static str, &'static str, fn(&Row) -> Option<f64>);
+/// A heat-map metric: file tag, name, colour-bar title with the unit, value.
+type HeatMetric = (
+    &'static str,
+    &'static str,
+    &'static str,
+    fn(&Row) -> Option<f64>,
+);
 
 /// The swept metrics: file tag, label with unit, value.
 fn metrics() -> [Metric; 5] {
@@ -229,7 +236,7 @@ fn heat_maps(
     let (x, y) = (grid(results, ax), grid(results, ay));
     let mut names = Vec::new();
     // tag, name, colour-bar title with the unit (u the plant input, y the output)
-    let maps: [(&str, &str, &str, fn(&Row) -> Option<f64>); 3] = [
+    let maps: [HeatMetric; 3] = [
         ("kc", "Kc (ideal form)", "Kc (u/y)", |r| r.kc),
         (
             "iae-load",
