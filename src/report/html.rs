@@ -10,7 +10,7 @@ use crate::studio::problem::{Problem, TableLayout};
 use std::collections::HashMap;
 use std::fmt::Write as _;
 
-pub(super) fn html_escape(s: &str) -> String {
+pub(crate) fn html_escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")

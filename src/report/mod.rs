@@ -11,7 +11,7 @@ pub mod study;
 pub mod sweep;
 pub mod table;
 
-use html::html_escape;
+pub(crate) use html::html_escape;
 pub use html::index_html;
 
 use crate::analysis::{OpenLoop, StepInput};
@@ -56,7 +56,7 @@ pub fn write_atomic(path: &Path, text: &[u8]) -> Result<(), ReportError> {
     r.map_err(io)
 }
 
-fn num(x: Option<f64>) -> String {
+pub(crate) fn num(x: Option<f64>) -> String {
     match x {
         Some(v) if v.is_finite() => format!("{}", crate::controller::round_sig(v)),
         _ => String::new(),
