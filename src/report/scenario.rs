@@ -265,6 +265,7 @@ pub fn write_scenario_report(
                     points: vec![],
                     square: false,
                     areas: vec![],
+                    ..Default::default()
                 },
             )?;
             charts.push(stem.to_string());
