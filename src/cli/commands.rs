@@ -798,18 +798,10 @@ fn run_cmd(
     let p = loopstudio::studio::load_problem(problem)?;
     let shard = match shard {
         None => None,
-        Some(s) => {
-            let bad = || anyhow!("--shard '{s}': expected K/N with 1 <= K <= N");
-            let (k, n) = s.split_once('/').ok_or_else(bad)?;
-            let (k, n): (usize, usize) = (
-                k.trim().parse().map_err(|_| bad())?,
-                n.trim().parse().map_err(|_| bad())?,
-            );
-            if k == 0 || n == 0 || k > n {
-                return Err(bad());
-            }
-            Some((k, n))
-        }
+        Some(s) => Some(
+            loopstudio::studio::parse_shard(s, &|v| std::env::var(v).ok())
+                .map_err(|m| anyhow!(m))?,
+        ),
     };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut threads = threads.unwrap_or(cores);

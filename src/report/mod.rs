@@ -574,6 +574,7 @@ fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, 
     let Some(Task::Identify(it)) = p
         .tasks_for(case)
         .iter()
+        .map(|t| t.inner())
         .find(|t| matches!(t, Task::Identify(_)))
     else {
         return Ok(vec![]);

@@ -262,6 +262,15 @@ pub fn case_controllers(case: &Case, rows: &[Row]) -> Vec<(String, Controller)> 
 pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
     let mut rows = Vec::new();
     for task in tasks {
+        if let Task::Only { cases, .. } = task {
+            if !cases
+                .iter()
+                .any(|p| super::problem::id_matches(p, &case.id))
+            {
+                continue;
+            }
+        }
+        let task = task.inner();
         match task {
             Task::Analyze { controllers } => {
                 let mut row = Row {
@@ -299,6 +308,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
                 }
             }
             Task::Identify(it) => rows.push(identify_row(case, it)),
+            Task::Only { .. } => unreachable!("inner() sees through case filters"),
             Task::Simulate { controllers } => {
                 for (label, c) in controllers {
                     let mut row = Row {

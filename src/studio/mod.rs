@@ -449,3 +449,133 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<RunSummary, StudioError> {
     write_report(out, &p, &results, &manifest(&p, &summary, &o, &ids))?;
     Ok(summary)
 }
+
+/// The shard `(k, n)` (1-based `k`) from a `--shard` value: `K/N`, or `auto` / `auto/N` taken
+/// from the scheduler's environment (`env` looks a variable up):
+/// * a SLURM job array: `SLURM_ARRAY_TASK_ID` with `SLURM_ARRAY_TASK_COUNT`, or with
+///   `SLURM_ARRAY_TASK_MIN` and `SLURM_ARRAY_TASK_MAX` (`k = id - min + 1`, `n = max - min + 1`);
+/// * a Kubernetes Indexed Job: `JOB_COMPLETION_INDEX` (0-based) with the completions count from
+///   `auto/N` or `JOB_COMPLETIONS` (set it in the pod spec from the Job's `completions`).
+///
+/// `auto/N` also checks a SLURM array's count against `N`.
+pub fn parse_shard(
+    spec: &str,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<(usize, usize), String> {
+    let num = |name: &str, v: &str| -> Result<i64, String> {
+        v.trim()
+            .parse::<i64>()
+            .map_err(|_| format!("--shard '{spec}': {name} = '{v}' is not a whole number"))
+    };
+    let check = |k: i64, n: i64, from: &str| -> Result<(usize, usize), String> {
+        if n >= 1 && k >= 1 && k <= n {
+            Ok((k as usize, n as usize))
+        } else {
+            Err(format!(
+                "--shard '{spec}': {from} gives shard {k} of {n}; expected 1 <= K <= N"
+            ))
+        }
+    };
+    let (head, given_n) = match spec.split_once('/') {
+        Some((h, n)) => (h.trim(), Some(num("N", n)?)),
+        None => (spec.trim(), None),
+    };
+    if head != "auto" {
+        let n = given_n.ok_or_else(|| format!("--shard '{spec}': expected K/N, auto or auto/N"))?;
+        return check(num("K", head)?, n, "K/N");
+    }
+    if let Some(id) = env("SLURM_ARRAY_TASK_ID") {
+        let id = num("SLURM_ARRAY_TASK_ID", &id)?;
+        let (k, n) = match (env("SLURM_ARRAY_TASK_MIN"), env("SLURM_ARRAY_TASK_MAX"), env("SLURM_ARRAY_TASK_COUNT")) {
+            (Some(lo), Some(hi), _) => {
+                let (lo, hi) = (num("SLURM_ARRAY_TASK_MIN", &lo)?, num("SLURM_ARRAY_TASK_MAX", &hi)?);
+                (id - lo + 1, hi - lo + 1)
+            }
+            (_, _, Some(c)) => (id, num("SLURM_ARRAY_TASK_COUNT", &c)?),
+            _ => {
+                return Err(format!(
+                    "--shard '{spec}': SLURM_ARRAY_TASK_ID is set but neither SLURM_ARRAY_TASK_COUNT nor SLURM_ARRAY_TASK_MIN/MAX"
+                ))
+            }
+        };
+        if let Some(g) = given_n {
+            if g != n {
+                return Err(format!(
+                    "--shard '{spec}': the SLURM array has {n} tasks, not {g}"
+                ));
+            }
+        }
+        return check(k, n, "the SLURM array");
+    }
+    if let Some(idx) = env("JOB_COMPLETION_INDEX") {
+        let idx = num("JOB_COMPLETION_INDEX", &idx)?;
+        let n = match (given_n, env("JOB_COMPLETIONS")) {
+            (Some(g), _) => g,
+            (None, Some(c)) => num("JOB_COMPLETIONS", &c)?,
+            (None, None) => {
+                return Err(format!(
+                    "--shard '{spec}': JOB_COMPLETION_INDEX is set; give the completions count as --shard auto/N or JOB_COMPLETIONS"
+                ))
+            }
+        };
+        return check(idx + 1, n, "the Kubernetes Indexed Job");
+    }
+    Err(format!(
+        "--shard '{spec}': no scheduler found (neither SLURM_ARRAY_TASK_ID nor JOB_COMPLETION_INDEX is set)"
+    ))
+}
+
+#[cfg(test)]
+mod shard_tests {
+    use super::parse_shard;
+
+    fn env<'a>(vars: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |k| vars.iter().find(|v| v.0 == k).map(|v| v.1.to_string())
+    }
+
+    #[test]
+    fn explicit_slurm_and_kubernetes_shards() {
+        assert_eq!(parse_shard("2/5", &env(&[])), Ok((2, 5)));
+        assert!(parse_shard("0/5", &env(&[]))
+            .unwrap_err()
+            .contains("1 <= K <= N"));
+        assert!(parse_shard("6/5", &env(&[])).is_err());
+        assert!(parse_shard("3", &env(&[])).is_err());
+        // SLURM: --array=1-16 gives ID and COUNT; --array=0-7 gives MIN/MAX
+        let s = [
+            ("SLURM_ARRAY_TASK_ID", "3"),
+            ("SLURM_ARRAY_TASK_COUNT", "16"),
+        ];
+        assert_eq!(parse_shard("auto", &env(&s)), Ok((3, 16)));
+        let s = [
+            ("SLURM_ARRAY_TASK_ID", "0"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "7"),
+            ("SLURM_ARRAY_TASK_COUNT", "8"),
+        ];
+        assert_eq!(parse_shard("auto", &env(&s)), Ok((1, 8)));
+        assert_eq!(parse_shard("auto/8", &env(&s)), Ok((1, 8)));
+        assert!(parse_shard("auto/4", &env(&s))
+            .unwrap_err()
+            .contains("has 8 tasks"));
+        // Kubernetes Indexed Job: 0-based index, the count given
+        let k = [("JOB_COMPLETION_INDEX", "4")];
+        assert_eq!(parse_shard("auto/5", &env(&k)), Ok((5, 5)));
+        assert!(parse_shard("auto/4", &env(&k)).is_err());
+        assert!(parse_shard("auto", &env(&k))
+            .unwrap_err()
+            .contains("completions count"));
+        let k = [("JOB_COMPLETION_INDEX", "0"), ("JOB_COMPLETIONS", "3")];
+        assert_eq!(parse_shard("auto", &env(&k)), Ok((1, 3)));
+        assert!(parse_shard("auto", &env(&[]))
+            .unwrap_err()
+            .contains("no scheduler"));
+        let bad = [
+            ("SLURM_ARRAY_TASK_ID", "x"),
+            ("SLURM_ARRAY_TASK_COUNT", "2"),
+        ];
+        assert!(parse_shard("auto", &env(&bad))
+            .unwrap_err()
+            .contains("SLURM_ARRAY_TASK_ID = 'x'"));
+    }
+}

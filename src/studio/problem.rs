@@ -142,6 +142,8 @@ struct RawTask {
     load: Option<Spanned<String>>,
     order: Option<Spanned<RawOrder>>,
     least_squares: Option<Spanned<String>>,
+    /// Run the task only on the cases whose id matches one of these patterns (`*` wildcards).
+    cases: Option<Vec<Spanned<String>>>,
     /// Task-setting sweep axes: `[tasks.sweep] noise = { linspace = [0, 0.1, 6] }`.
     sweep: Option<BTreeMap<String, Spanned<toml::Value>>>,
 }
@@ -300,6 +302,11 @@ pub enum Task {
     },
     /// A simulated relay experiment on each plant, then identification from its record.
     Identify(IdentifyTask),
+    /// A task run only on the cases whose id matches one of the patterns (`*` wildcards).
+    Only {
+        cases: Vec<String>,
+        task: Box<Task>,
+    },
 }
 
 /// A relay experiment and the identification settings.
@@ -706,11 +713,12 @@ fn resolve_cases(
         if id.is_empty()
             || !id
                 .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+                .all(|c| c.is_ascii_alphanumeric() || "-_.=".contains(c))
+            || id.starts_with('.')
         {
             return Err(ctx.err(
                 item.id.span(),
-                "a case id must be letters, digits, '-' or '_'",
+                "a case id must be letters, digits, '-', '_', '.' or '=' (not starting with '.')",
             ));
         }
         if cases.iter().any(|c| c.id == id) {
@@ -756,7 +764,58 @@ fn controllers(
         .collect()
 }
 
+/// A task, restricted to the cases whose id matches one of `cases = ["glob", ..]` if given.
 fn resolve_task(ctx: &Ctx, t: &RawTask) -> Result<Task, ProblemFileError> {
+    let task = resolve_task_kind(ctx, t)?;
+    let Some(pats) = &t.cases else {
+        return Ok(task);
+    };
+    if pats.is_empty() {
+        return Err(ctx.err(t.kind.span(), "cases = []: give at least one id pattern"));
+    }
+    Ok(Task::Only {
+        cases: pats.iter().map(|p| p.get_ref().clone()).collect(),
+        task: Box::new(task),
+    })
+}
+
+impl Task {
+    /// The task itself, through a case filter.
+    pub fn inner(&self) -> &Task {
+        match self {
+            Task::Only { task, .. } => task.inner(),
+            t => t,
+        }
+    }
+    fn inner_mut(&mut self) -> &mut Task {
+        match self {
+            Task::Only { task, .. } => task.inner_mut(),
+            t => t,
+        }
+    }
+}
+
+/// `*` matches any run of characters; everything else matches itself.
+pub fn id_matches(pattern: &str, id: &str) -> bool {
+    let parts: Vec<&str> = pattern.split('*').collect();
+    if parts.len() == 1 {
+        return pattern == id;
+    }
+    let (first, last) = (parts[0], parts[parts.len() - 1]);
+    if !id.starts_with(first) || id.len() < first.len() + last.len() || !id.ends_with(last) {
+        return false;
+    }
+    let mut rest = &id[first.len()..id.len() - last.len()];
+    for mid in &parts[1..parts.len() - 1] {
+        match rest.find(mid) {
+            Some(i) => rest = &rest[i + mid.len()..],
+            None => return false,
+        }
+    }
+    true
+}
+
+fn resolve_task_kind(ctx: &Ctx, t: &RawTask) -> Result<Task, ProblemFileError> {
     let kind = t.kind.get_ref().as_str();
     let allowed: &[&str] = match kind {
         "analyze" => &["controllers"],
@@ -1530,7 +1589,7 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
         max_seconds: settings.max_seconds,
     };
     for t in tasks.iter_mut().chain(variants.iter_mut().flatten()) {
-        if let Task::Design { spec, .. } = t {
+        if let Task::Design { spec, .. } = t.inner_mut() {
             spec.budget = budget;
         }
     }
@@ -1625,7 +1684,7 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
 fn design_ms_bound(tasks: &[Task]) -> Option<f64> {
     tasks
         .iter()
-        .filter_map(|t| match t {
+        .filter_map(|t| match t.inner() {
             Task::Design { spec, .. } => Some(&spec.constraints),
             _ => None,
         })

@@ -89,6 +89,10 @@ fn every_bundled_problem_runs() {
         if loopstudio::studio::scenario::is_scenario_file(&text) {
             continue;
         }
+        // the peer's sweep reports infeasible designs by design (its own test below)
+        if p.file_stem().and_then(|s| s.to_str()) == Some("peer-sweep") {
+            continue;
+        }
         n += 1;
         let out = tmp(p.file_stem().unwrap().to_str().unwrap());
         let (code, err) = run(&[
@@ -1099,4 +1103,106 @@ fn unknown_report_options_name_the_field_and_the_value() {
         err.contains("p.toml:9:") && err.contains("table = \"tall\"") && err.contains("\"wide\""),
         "{err}"
     );
+}
+
+/// `--shard auto` from a SLURM job array (ID and COUNT, or MIN/MAX) and a Kubernetes Indexed
+/// Job (0-based index with the completions count): the same slices as `--shard K/N`, merged
+/// into the unsharded `cases.csv`.
+#[test]
+fn shard_auto_reads_slurm_and_kubernetes_variables() {
+    let p = problem("fopdt-tuning-table.toml");
+    let one = tmp("auto-one");
+    assert_eq!(run(&["run", &p, "--out", one.to_str().unwrap()]).0, 0);
+    let base = tmp("auto-shards");
+    let mut dirs = Vec::new();
+    for k in 1..=3usize {
+        let d = base.join(format!("s{k}"));
+        let mut cmd = bin();
+        cmd.args(["run", &p, "--out", d.to_str().unwrap(), "--shard"]);
+        match k {
+            // SLURM --array=1-3
+            1 => cmd
+                .arg("auto")
+                .env("SLURM_ARRAY_TASK_ID", "1")
+                .env("SLURM_ARRAY_TASK_COUNT", "3"),
+            // SLURM --array=10-12
+            2 => cmd
+                .arg("auto")
+                .env("SLURM_ARRAY_TASK_ID", "11")
+                .env("SLURM_ARRAY_TASK_MIN", "10")
+                .env("SLURM_ARRAY_TASK_MAX", "12"),
+            // Kubernetes Indexed Job, completions = 3
+            _ => cmd.arg("auto/3").env("JOB_COMPLETION_INDEX", "2"),
+        };
+        let out = cmd.output().unwrap();
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("manifest.json")).unwrap())
+                .unwrap();
+        assert_eq!(m["shard"], format!("{k}/3"), "{m}");
+        dirs.push(d.to_str().unwrap().to_string());
+    }
+    let merged = base.join("merged");
+    let mut args = vec!["merge"];
+    args.extend(dirs.iter().map(|s| s.as_str()));
+    args.extend(["--out", merged.to_str().unwrap()]);
+    assert_eq!(run(&args).0, 0);
+    assert_eq!(csv(&merged), csv(&one));
+    // no scheduler in the environment: exit 2 with the reason
+    let out = bin()
+        .args([
+            "run",
+            &p,
+            "--out",
+            base.join("x").to_str().unwrap(),
+            "--shard",
+            "auto",
+        ])
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .env_remove("JOB_COMPLETION_INDEX")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no scheduler"));
+}
+
+/// `problems/peer-sweep.toml`: the Python peer's 38 designs in one file (a task restricted to
+/// the unstable cases by `cases = ["unstable-*"]`). Reference: the peer's `pid_opt.py` on
+/// exp(-s)/(s+1), Ms <= 1.6: J = 0.599448 (its results/pid_opt_fopdt_theta1.last.json); the
+/// unstable plants with theta >= 0.4 cannot reach Ms <= 1.6 (the peer's sweep.py docstring).
+#[test]
+fn peer_sweep_in_one_problem_file() {
+    let out = tmp("peer-sweep");
+    let (code, err) = run(&[
+        "run",
+        &problem("peer-sweep.toml"),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "infeasible rows by design: {err}");
+    let rs = rows(&out);
+    let designs: Vec<_> = rs.iter().filter(|r| r["task"] == "design").collect();
+    assert_eq!(designs.len(), 38);
+    for r in &designs {
+        let case = &r["case_id"];
+        let label = &r["label"];
+        let theta: f64 = case.rsplit('=').next().unwrap().parse().unwrap();
+        let infeasible = r["status"] == "infeasible";
+        let expect = case.starts_with("unstable") && label == "ms1.6" && theta >= 0.4 - 1e-9;
+        assert_eq!(infeasible, expect, "{case} {label}: {}", r["status"]);
+        if label == "ms3" {
+            assert!(case.starts_with("unstable"), "{case}");
+        }
+    }
+    let j = designs
+        .iter()
+        .find(|r| r["case_id"] == "fopdt-theta=1" && r["label"] == "ms1.6")
+        .unwrap();
+    let ise: f64 = j["objective"].parse().unwrap();
+    assert!((ise - 0.599448).abs() < 1e-3, "{ise}");
 }
