@@ -24,10 +24,12 @@ pub enum Formulation {
 }
 
 impl Default for Formulation {
-    /// The sparse one: measured faster on the peer's case (`mpc/cstr-n30/*` benches, one run on
-    /// the shared 2-core machine: 319 us against 344 us a closed-loop step).
+    /// The condensed one: measured faster on the peer's case with [`speed_options`]
+    /// (`mpc/cstr-n30/*` benches on the quiet 2-core machine: 167 us against 205 us a
+    /// closed-loop step; with Clarabel's defaults less iterative refinement, 257 us against
+    /// 265 us).
     fn default() -> Self {
-        Formulation::Sparse
+        Formulation::Condensed
     }
 }
 
@@ -368,13 +370,16 @@ pub fn peer_cstr_case(form: Formulation) -> Result<TrackingMpc, MpcError> {
     peer_cstr_case_with(form, speed_options())
 }
 
-/// Clarabel's default tolerances (1e-8) without iterative refinement: measured 30-40 % faster
-/// than with it on this case, the closed-loop cost unchanged to 3e-7 relative.
+/// Tolerances 1e-6, no iterative refinement and no equilibration (the data are well scaled):
+/// measured about 35 % faster than Clarabel's 1e-8 without refinement on this case (167 against
+/// 257 us a closed-loop step, condensed); the 1000-step cost stays within 1e-4 relative of the
+/// tight solve (tested).
 pub fn speed_options() -> QpOptions {
     QpOptions {
         max_iter: 100,
-        tol: 1e-8,
+        tol: 1e-6,
         refine: false,
+        equilibrate: false,
     }
 }
 

@@ -140,6 +140,8 @@ pub struct QpOptions {
     pub tol: f64,
     /// Clarabel's iterative refinement of the KKT solves.
     pub refine: bool,
+    /// Clarabel's Ruiz equilibration of the data (off saves its cost on well-scaled problems).
+    pub equilibrate: bool,
 }
 
 impl Default for QpOptions {
@@ -148,6 +150,7 @@ impl Default for QpOptions {
             max_iter: 100,
             tol: 1e-9,
             refine: true,
+            equilibrate: true,
         }
     }
 }
@@ -277,6 +280,7 @@ impl Qp {
             .tol_gap_rel(opts.tol)
             .tol_feas(opts.tol)
             .iterative_refinement_enable(opts.refine)
+            .equilibrate_enable(opts.equilibrate)
             .build()
             .map_err(|e| QpError::Setup(e.to_string()))?;
         let solver = DefaultSolver::new(&p_upper.to_csc(), &q, &a.to_csc(), &b, &cones, settings)
@@ -454,6 +458,7 @@ mod tests {
             max_iter,
             tol,
             refine: true,
+            equilibrate: true,
         };
         Qp::new(Sparse::dense_upper(h), g.to_vec(), a, b, 0, &opts).unwrap()
     }

@@ -269,6 +269,7 @@ fn peer_cstr_case_closed_loop_cost_in_both_formulations() {
         max_iter: 100,
         tol: 1e-10,
         refine: true,
+        equilibrate: true,
     };
     let cases = [
         (
