@@ -148,7 +148,7 @@ fn intro(p: &ScenarioProblem) -> String {
     format!(
         "Process `{}`, sample period {}, duration {}. Set point {} at the start, then {}; load \
          {}; measurement noise {}; input limits {}; operating range {}..{}; fixed designs at \
-         output {}. Settling: into {} % of each set-point step until the next change \
+         output {}. Settling: into {} % of each set-point step (at least 3 noise deviations) until the next change \
          (`time@change`); peak deviation `max |r - y|` after each load change.",
         p.process_label,
         t.ts,
@@ -202,7 +202,8 @@ fn index_html(p: &ScenarioProblem, results: &[ScenarioResult], charts: &[String]
     format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>{name}</title><style>\
          body{{font-family:sans-serif;margin:2em;max-width:1250px}}table{{border-collapse:collapse}}\
-         td,th{{border:1px solid #ccc;padding:3px 6px;font-size:13px}}tr.failed{{background:#fde2e2}}\
+         td,th{{border:1px solid #ccc;padding:3px 6px;font-size:13px;vertical-align:top}}\
+         td:last-child{{min-width:28em}}tr.failed{{background:#fde2e2}}\
          img{{max-width:900px}}</style></head><body><h1>{name}</h1><p>{desc}</p><p>{intro}</p>\
          <table><tr>{head}</tr>\n{rows}</table>\n{imgs}</body></html>\n",
         name = html_escape(&p.name),
@@ -217,7 +218,7 @@ fn series(
 ) -> Vec<(String, Vec<(f64, f64)>)> {
     results
         .iter()
-        .filter(|r| r.status == "ok")
+        .filter(|r| r.status == "ok" || r.status == "offset")
         .filter_map(|r| {
             let tr = r.trace.as_ref()?;
             Some((
@@ -240,7 +241,7 @@ pub fn write_scenario_report(
     write_atomic(&dir.join("scenario.json"), json.as_bytes())?;
     write_atomic(&dir.join("summary.md"), summary_md(p, results).as_bytes())?;
     let mut charts = Vec::new();
-    if p.charts && results.iter().any(|r| r.status == "ok") {
+    if p.charts && results.iter().any(|r| r.trace.is_some()) {
         let cdir = dir.join("charts");
         let mut ys = series(results, |tr, k| tr.y[k]);
         if let Some(tr) = results.iter().find_map(|r| r.trace.as_ref()) {

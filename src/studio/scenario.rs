@@ -25,7 +25,8 @@
 //! The run starts at the equilibrium whose output is the first set point. Metrics per
 //! controller (all on the sample grid, `e = r - y` with the measured `y`): IAE and ISE over the
 //! run; the total variation of `u`; samples whose `u` left the limits; per set-point change the
-//! settling time into `settle_band` times the step and staying there until the next change;
+//! settling time into `settle_band` times the step (at least 3 noise deviations) and staying
+//! there until the next change;
 //! per load change the peak deviation `max |r - y|` until the next change. A controller that
 //! cannot be built on this process, or whose loop diverges, is an outcome with its reason.
 
@@ -770,7 +771,9 @@ fn score(t: &ScenarioTask, ts: f64, tr: &Trace) -> Scores {
     let mut settling = Vec::new();
     let mut prev = t.setpoint.initial;
     for &(t0, r) in &t.setpoint.steps {
-        let (t1, band) = (next_after(t0), t.settle_band * (r - prev).abs());
+        // the band: a fraction of the step, and never inside the measurement noise (3 sigma)
+        let band = (t.settle_band * (r - prev).abs()).max(3.0 * t.noise);
+        let t1 = next_after(t0);
         let mut last_out = None;
         let mut seen = false;
         for (tk, yk) in
