@@ -1183,6 +1183,10 @@ fn identify_cmd(
         .with_context(|| format!("--data '{}'", data.display()))?;
     // a requested order the data do not support is lowered, and the report says why
     let (r, reduction) = supported_order(&x, &settings, &opts, r);
+    let settings = IdentSettings {
+        order: reduction.as_ref().map(|red| red.used).or(settings.order),
+        ..settings
+    };
     let val = validate(&x, &r, &settings, &opts);
     let p = &r.plant;
     let rejected = band_check(p, &x, r.relay.period)

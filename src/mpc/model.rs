@@ -211,30 +211,7 @@ impl NonlinearModel {
         (early, late)
     }
     fn integrate(&self, x: &mut [f64], u: f64, h: f64, steps: usize) {
-        let n = x.len();
-        let dt = h / steps as f64;
-        let (mut k1, mut k2, mut k3, mut k4) =
-            (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-        let mut tmp = vec![0.0; n];
-        let p = &self.process;
-        for _ in 0..steps {
-            p.rhs(x, u, &mut k1);
-            for i in 0..n {
-                tmp[i] = x[i] + 0.5 * dt * k1[i];
-            }
-            p.rhs(&tmp, u, &mut k2);
-            for i in 0..n {
-                tmp[i] = x[i] + 0.5 * dt * k2[i];
-            }
-            p.rhs(&tmp, u, &mut k3);
-            for i in 0..n {
-                tmp[i] = x[i] + dt * k3[i];
-            }
-            p.rhs(&tmp, u, &mut k4);
-            for i in 0..n {
-                x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-            }
-        }
+        crate::process::rk4_steps(self.process.as_ref(), x, u, h, steps);
     }
     /// `F(z, u)`: one sample of the nonlinear model.
     pub fn next(&self, z: &DVector<f64>, u: f64) -> DVector<f64> {

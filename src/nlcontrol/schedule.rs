@@ -151,10 +151,19 @@ impl GainDesign {
                     .map_err(|e| e.to_string())?;
                 let f = |i: usize| d.f.get(i).copied().unwrap_or(0.0);
                 let (kp, ki, kd) = (f(1), f(0), if pid { f(2) } else { 0.0 });
-                if [kp, ki, kd].iter().all(|v| v.is_finite()) {
-                    Ok((kp, ki, kd))
-                } else {
+                if ![kp, ki, kd].iter().all(|v| v.is_finite()) {
                     Err(format!("non-finite gains ({kp}, {ki}, {kd})"))
+                } else if kp == 0.0 || ki / kp <= 0.0 || kd / kp < 0.0 {
+                    // Ti = kp/ki and Td = kd/kp must be positive (the PID forms of the rest of
+                    // the studio refuse anything else; the truncation can give Td < 0 on
+                    // high-order plants)
+                    Err(format!(
+                        "the truncated design has Ti = {} and Td = {} (both must be > 0; try structure = pi or another lambda)",
+                        kp / ki,
+                        kd / kp
+                    ))
+                } else {
+                    Ok((kp, ki, kd))
                 }
             }
         }

@@ -350,11 +350,19 @@ impl Process for LinearProcess {
 /// Integrate `x' = f(x, u)` with `u` held, over `duration`, by classical RK4 in equal steps of
 /// at most `max_step` (the one-step map of a sampled model, METHODS 19.1).
 pub fn integrate_held(p: &dyn Process, x: &mut [f64], u: f64, duration: f64, max_step: f64) {
-    let n = x.len();
     if duration <= 0.0 {
         return;
     }
     let steps = (duration / max_step).ceil().max(1.0) as usize;
+    rk4_steps(p, x, u, duration, steps);
+}
+
+/// `steps` classical RK4 steps of `x' = f(x, u)` with `u` held, over `duration`.
+pub fn rk4_steps(p: &dyn Process, x: &mut [f64], u: f64, duration: f64, steps: usize) {
+    let n = x.len();
+    if duration <= 0.0 || steps == 0 {
+        return;
+    }
     let h = duration / steps as f64;
     let (mut k1, mut k2, mut k3, mut k4) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let mut tmp = vec![0.0; n];

@@ -694,7 +694,7 @@ fn band_ellipses(
     case: &crate::studio::problem::Case,
     it: &crate::studio::problem::IdentifyTask,
 ) -> Vec<charts::Area> {
-    let Ok((data, settings, r)) = crate::studio::eval::identify_case(case, it) else {
+    let Ok((data, settings, r, _)) = crate::studio::eval::identify_case(case, it) else {
         return vec![];
     };
     let v = crate::ident::validate(&data, &r, &settings, &crate::ident::IdentOptions::default());

@@ -448,7 +448,7 @@ fn identify_row(case: &Case, it: &super::problem::IdentifyTask) -> Row {
         ..Default::default()
     };
     let run = || -> Result<Row, String> {
-        let (data, settings, r) = identify_case(case, it)?;
+        let (data, settings, r, reduction) = identify_case(case, it)?;
         let mut row = row.clone();
         row.model = Some(r.plant.to_expression());
         row.fit_loss = Some(r.fit.loss);
@@ -509,7 +509,16 @@ fn identify_row(case: &Case, it: &super::problem::IdentifyTask) -> Row {
                 })
                 .fold(0.0, f64::max)
         });
+        let lowered = reduction.map(|red| {
+            format!(
+                "order {} lowered to {}: {}",
+                red.requested,
+                red.used,
+                red.reasons.join("; ")
+            )
+        });
         let notes: Vec<String> = [
+            lowered,
             v.limit_cycle_note.clone(),
             v.residual.note.clone(),
             v.band_note.clone(),
@@ -551,6 +560,7 @@ pub fn identify_case(
         crate::ident::Experiment,
         crate::ident::IdentSettings,
         crate::ident::Identified,
+        Option<crate::ident::OrderReduction>,
     ),
     String,
 > {
@@ -583,11 +593,17 @@ pub fn identify_case(
         }
     }
     let mut r = crate::ident::identify(&data, &settings).map_err(|e| e.to_string())?;
+    let mut reduction = None;
     if !it.order_from_plant {
         // an order written in the file that the record does not support is lowered (as the
-        // identify command does); studies at the plant's order keep it
+        // identify command does, and the row says so); studies at the plant's order keep it
         let o = crate::ident::IdentOptions::default();
-        r = crate::ident::supported_order(&data, &settings, &o, r).0;
+        let (lowered, red) = crate::ident::supported_order(&data, &settings, &o, r);
+        r = lowered;
+        if let Some(red) = &red {
+            settings.order = Some(red.used);
+        }
+        reduction = red;
     }
     // the describing-function baseline depends on the relay figures only: the same for any fit
     if case.plant.class() == crate::model::PlantClass::Stable {
@@ -595,7 +611,7 @@ pub fn identify_case(
             r.atv = crate::ident::atv_fopdt(k, &r.relay).or(r.atv);
         }
     }
-    Ok((data, settings, r))
+    Ok((data, settings, r, reduction))
 }
 
 /// The model parameters compared in identification studies: `[K, T, theta]` with the plant's

@@ -109,7 +109,8 @@ pub enum ControllerEntry {
     Fixed { spec: String },
     /// A tuning rule applied to the local model at `design_at`.
     Rule { rule: String, pid: bool },
-    /// The desired-response (METHODS 14) design on the local model at `design_at`.
+    /// The desired-response (METHODS 14) design on the local model at `design_at`, derivative on
+    /// the measurement.
     LocalImc { lambda: f64, pid: bool },
     /// The scheduled PID of METHODS 18.1.
     NonlinearPid {
@@ -476,6 +477,11 @@ fn resolve_task(t: RawScenarioTask) -> Result<ScenarioTask, String> {
     if t.controllers.is_empty() {
         return Err("[[tasks]] controllers: at least one".into());
     }
+    if let Some(a) = t.design_at {
+        if !a.is_finite() {
+            return Err(format!("[[tasks]] design_at = {a}: must be finite"));
+        }
+    }
     let setpoint = parse_setpoints(&t.setpoints)?;
     let controllers = t
         .controllers
@@ -681,8 +687,11 @@ fn build(
                 pid: *pid,
             }
             .gains(&g)?;
+            // derivative on the measurement (c = 0), as the scheduled PID of METHODS 18.1: the
+            // two differ only by the scheduling
             let mut c = crate::controller::Pid::ideal(kp, kp / ki, kd / kp, 10.0)
-                .map_err(|e| e.to_string())?;
+                .map_err(|e| e.to_string())?
+                .with_weights(1.0, 0.0);
             c.limits = t.u_limits;
             sampled(&Controller::Pid(c), t.ts).ok_or_else(not_sampled)
         }

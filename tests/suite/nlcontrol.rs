@@ -298,7 +298,9 @@ fn cstr_scheduled_pid_across_the_unstable_branch() {
     .unwrap();
     let g = linearize(&cstr, &x0, u0).plant().unwrap();
     let (kp, ki, kd) = design.gains(&g).unwrap();
-    let mut p = Pid::ideal(kp, kp / ki, kd / kp, 10.0).unwrap();
+    let mut p = Pid::ideal(kp, kp / ki, kd / kp, 10.0)
+        .unwrap()
+        .with_weights(1.0, 0.0);
     p.limits = Some((-1.0, 1.0));
     let mut lin = DiscretePid::new(&p, ts);
     let a = run(&cstr, &mut nl, &sc, ts, x0.clone(), u0);
@@ -320,6 +322,8 @@ fn cstr_scheduled_pid_across_the_unstable_branch() {
             .map(|(w, (y, r))| (w[1] - w[0]) * (r - y).abs())
             .sum::<f64>()
     };
+    // measured: 2.7349 against 2.7237, both with the derivative on the measurement: on this
+    // trajectory the PID fixed at 2.7517 is as good; the scheduled one must not be worse by 2 %
     eprintln!(
         "CSTR IAE: nonlinear PID {:.4}, linear PID {:.4}",
         iae(&a),

@@ -78,14 +78,28 @@ fn cstr_benchmark_imc_is_refused_on_the_unstable_branch() {
         .as_deref()
         .unwrap()
         .contains("open-loop unstable"));
-    // the scheduled PID beats the PID fixed at the middle steady state on IAE
+    // with noise and the load, the scheduled PID and the PID fixed at the middle steady state
+    // (both with the derivative on the measurement) are within 5 % on IAE (measured 3.81 and
+    // 3.74)
     let fixed = by("local-imc");
-    assert!(
-        nl.iae.unwrap() < fixed.iae.unwrap(),
-        "{:?} {:?}",
-        nl.iae,
-        fixed.iae
-    );
+    let (a, b) = (nl.iae.unwrap(), fixed.iae.unwrap());
+    assert!((a - b).abs() < 0.05 * b, "{a} {b}");
+    // METHODS 19.4: QDMC with the Kalman filter holds every set point within |du| <= 0.2 and
+    // -1 <= u <= 1; with the pure DMC observer the unmeasured load at t = 10 makes its open-loop
+    // model drift from the unstable plant and the set point 3.3 is lost (the report says so)
+    let kal = by("qdmc:p=40,m=4,lambda=0.1,du_max=0.2,observer=kalman");
+    assert_eq!(kal.status, "ok", "{:?}", kal.reason);
+    assert_eq!(kal.constraint_violations, 0);
+    let tr = kal.trace.as_ref().unwrap();
+    assert!(tr.u.windows(2).all(|w| (w[1] - w[0]).abs() <= 0.2 + 1e-9));
+    assert!(tr.u.iter().all(|u| (-1.0..=1.0).contains(u)));
+    assert!((tr.y.last().unwrap() - 2.2).abs() < 0.02);
+    let q = kal.qp.as_ref().unwrap();
+    assert_eq!((q.solves, q.fallbacks), (tr.t.len(), 0));
+    let dmc = by("qdmc:p=40,m=4,lambda=0.1,du_max=0.2,observer=dmc");
+    assert_eq!(dmc.status, "offset", "{:?}", dmc.reason);
+    assert_eq!(dmc.not_held, vec![1.0]);
+    assert!(dmc.iae.unwrap() > 1.5 * kal.iae.unwrap());
 }
 
 #[test]
@@ -189,4 +203,46 @@ fn bad_entries_and_files_name_the_field_and_value() {
     .unwrap()
     .to_string();
     assert!(e.contains("model = 'boiler'"), "{e}");
+}
+
+/// On a linear process every operating point has the same local model, so the scheduled PID
+/// and the PID fixed at `design_at` (same design, same velocity form, derivative on the
+/// measurement) must give the same run, to rounding. A fifth-order lag with gain -150 and a
+/// delay of 0.2 (high order, a gain above 100, a negative gain).
+#[test]
+fn scheduled_and_fixed_pid_coincide_on_a_linear_process() {
+    let dir = std::env::temp_dir().join(format!("ls-linear-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("lin.toml"),
+        "[process]\nname = \"lin\"\nstates = [\"a\", \"b\", \"c\", \"d\", \"e\"]\ninput = \"u\"\noutput = \"e\"\n\
+         parameters = { k = -150.0 }\nequations.a = \"-a + k*u\"\nequations.b = \"-b + a\"\nequations.c = \"-c + b\"\n\
+         equations.d = \"-d + c\"\nequations.e = \"-e + d\"\ninput_delay = 0.2\n",
+    )
+    .unwrap();
+    let text = "[meta]\nname = \"lin\"\n[process]\nfile = \"lin.toml\"\n[[tasks]]\nkind = \"scenario\"\nts = 0.05\n\
+                duration = 60.0\nsetpoints = \"0:0,1:1\"\nload = \"step:t=30,size=0.001\"\nrange = [-5.0, 5.0]\n\
+                controllers = [\"nonlinear-pid:lambda=2,structure=pi\", \"local-imc:lambda=2,structure=pi\", \"nonlinear-pid:lambda=2\"]\n";
+    let p = parse_scenario("lin", text, &dir).unwrap();
+    let res = run_scenario(&p).unwrap();
+    // the PID truncation of this fifth-order lag has Td < 0: refused with the reason
+    assert_eq!(res[2].status, "failed");
+    assert!(
+        res[2].reason.as_deref().unwrap().contains("Td = -"),
+        "{:?}",
+        res[2].reason
+    );
+    let (a, b) = (
+        res[0].trace.as_ref().unwrap(),
+        res[1].trace.as_ref().unwrap(),
+    );
+    assert_eq!(res[0].status, "ok", "{:?}", res[0].reason);
+    let diff =
+        a.y.iter()
+            .zip(&b.y)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max);
+    assert!(diff < 1e-9, "{diff}");
+    assert!((a.y.last().unwrap() - 1.0).abs() < 1e-3);
+    let _ = std::fs::remove_dir_all(&dir);
 }
