@@ -131,6 +131,7 @@ fn identification(c: &mut Criterion) {
         trim: false,
         integrator: false,
         bias_compensation: true,
+        numerator: None,
     };
     c.bench_function(
         "identify/20000-samples/order-and-delay-search/sopdt-biased-relay",
@@ -143,6 +144,7 @@ fn identification(c: &mut Criterion) {
         trim: true,
         integrator: false,
         bias_compensation: true,
+        numerator: None,
     };
     c.bench_function("identify/20000-samples/q3-trimmed/order-2", |b| {
         b.iter(|| identify(black_box(&x), &dist).unwrap())

@@ -76,7 +76,7 @@
 //! let rec = relay_experiment(&g, &x).unwrap();
 //! let data = Experiment::from_columns(rec.t, rec.u, rec.y).unwrap();
 //! let s = IdentSettings { order: Some(2), delay: None, q: 0, trim: false, integrator: false,
-//!     bias_compensation: true };
+//!     bias_compensation: true, numerator: None };
 //! let m = identify(&data, &s).unwrap();
 //! assert!((m.plant.delay - 0.5).abs() < 1e-3);
 //! ```

@@ -12,6 +12,7 @@
 //! infinitely many.
 
 pub mod crossings;
+pub mod relay_cycle;
 pub mod scan;
 
 use crate::controller::Controller;

@@ -32,7 +32,13 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
         ),
         Command::Experiment {
             plant,
+            process,
+            params,
+            input,
+            at,
             relay,
+            square,
+            step,
             duration,
             dt,
             noise,
@@ -40,17 +46,60 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
             load,
             inner_gain,
             out,
-        } => experiment_cmd(
-            &plant,
-            &relay,
+        } if process.is_some() || square.is_some() => {
+            super::experiment_cmd::element_experiment(&super::experiment_cmd::ElementArgs {
+                plant: plant.as_deref(),
+                process: process.as_deref(),
+                params: &params,
+                input,
+                at: at.as_deref(),
+                relay: relay.as_deref(),
+                square: square.as_deref(),
+                step,
+                duration,
+                dt,
+                noise,
+                seed,
+                load: load.as_deref(),
+                inner_gain,
+                out: &out,
+            })
+        }
+        Command::Experiment {
+            plant,
+            params,
+            input,
+            at,
+            relay,
+            step,
             duration,
             dt,
             noise,
             seed,
-            load.as_deref(),
+            load,
             inner_gain,
-            &out,
-        ),
+            out,
+            ..
+        } => {
+            if !params.is_empty() || input.is_some() || at.is_some() || step.is_some() {
+                return Err(anyhow!(
+                    "--param, --input, --at and --step apply to --process experiments"
+                ));
+            }
+            let plant = plant.ok_or_else(|| anyhow!("give --plant EXPR or --process FILE|NAME"))?;
+            let relay = relay.ok_or_else(|| anyhow!("give --relay SPEC or --square SPEC"))?;
+            experiment_cmd(
+                &plant,
+                &relay,
+                duration,
+                dt,
+                noise,
+                seed,
+                load.as_deref(),
+                inner_gain,
+                &out,
+            )
+        }
         Command::Identify {
             data,
             order,
@@ -214,8 +263,12 @@ fn analyze(plant: &str, controller: Option<&str>, json_out: bool) -> Result<Exit
     match controller {
         None => {
             let a = analyze_plant(&g).context("analysis of the plant")?;
+            let st = loopstudio::analysis::relay_cycle::stabilisability(&g, &a);
             if json_out {
-                print_json(&serde_json::to_value(&a)?)?;
+                print_json(&merge(
+                    serde_json::to_value(&a)?,
+                    serde_json::to_value(&st)?,
+                ))?;
             } else {
                 outln!("plant            {}", a.expression)?;
                 let ty = a
@@ -275,6 +328,33 @@ fn analyze(plant: &str, controller: Option<&str>, json_out: bool) -> Result<Exit
                     )?,
                     None => outln!("P-stabilising    not stabilisable by proportional control")?,
                 }
+                let pt = |p: Option<loopstudio::analysis::relay_cycle::BoundaryPoint>| {
+                    p.map_or("none".to_string(), |p| {
+                        format!("w = {:.6} rad/s, k = {:.6}", p.frequency, p.gain)
+                    })
+                };
+                outln!("minimum point    {}", pt(st.minimum_point))?;
+                outln!("maximum point    {}", pt(st.maximum_point))?;
+                match &st.relay_limit_cycle {
+                    Some(c) => outln!(
+                        "relay cycle      P = {:.6} s (w = {:.6} rad/s), a = {:.6} h, DF gain {:.6}/h, multiplier {:.4}",
+                        c.period,
+                        c.frequency,
+                        c.amplitude,
+                        c.describing_gain,
+                        c.spectral_radius
+                    )?,
+                    None => outln!("relay cycle      none")?,
+                }
+                outln!(
+                    "relay-stabilisable {}{}",
+                    if st.relay_stabilisable { "yes" } else { "no" },
+                    st.relay_reason
+                        .as_ref()
+                        .map(|r| format!(" ({r})"))
+                        .unwrap_or_default()
+                )?;
+                outln!("experiments      {}", st.suited_experiments.join("; "))?;
             }
         }
         Some(spec) => {
@@ -889,7 +969,7 @@ fn scenario_run(
     })
 }
 
-fn parse_kv(spec: &str, what: &str) -> Result<(Vec<(String, f64)>, Vec<String>)> {
+pub(super) fn parse_kv(spec: &str, what: &str) -> Result<(Vec<(String, f64)>, Vec<String>)> {
     let mut vals = Vec::new();
     let mut flags = Vec::new();
     for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
@@ -936,43 +1016,8 @@ fn experiment_cmd(
 ) -> Result<ExitCode> {
     use loopstudio::sim::relay::{relay_experiment, Load, Relay, RelayExperiment};
     let g = parse_plant(plant)?;
-    let (vals, flags) = parse_kv(relay, "--relay")?;
-    let get = |k: &str| vals.iter().find(|(x, _)| x == k).map(|(_, v)| *v);
-    for (k, _) in &vals {
-        if !["high", "low", "amplitude", "bias", "hysteresis"].contains(&k.as_str()) {
-            return Err(anyhow!("--relay '{relay}': unknown key '{k}' (high, low, amplitude, bias, hysteresis, integrator)"));
-        }
-    }
-    for f in &flags {
-        if f != "integrator" && f != "sampled" {
-            return Err(anyhow!(
-                "--relay '{relay}': unknown flag '{f}' (integrator, sampled)"
-            ));
-        }
-    }
-    let (high, low) = match (get("high"), get("low"), get("amplitude")) {
-        (Some(h), Some(l), None) => (h, l),
-        (None, None, Some(a)) => {
-            let r = Relay::from_amplitude(a, get("bias"), 0.0);
-            (r.high, r.low)
-        }
-        _ => {
-            return Err(anyhow!(
-                "--relay '{relay}': give high=..,low=.. or amplitude=..[,bias=..]"
-            ))
-        }
-    };
-    if !(high > low) {
-        return Err(anyhow!(
-            "--relay '{relay}': high = {high} must exceed low = {low}"
-        ));
-    }
-    let hysteresis = get("hysteresis").unwrap_or(0.0);
-    if hysteresis < 0.0 {
-        return Err(anyhow!(
-            "--relay '{relay}': hysteresis = {hysteresis} must be >= 0"
-        ));
-    }
+    let (relay_spec, integrator, sampled) = super::experiment_cmd::parse_relay(relay)?;
+    let (high, low, hysteresis) = (relay_spec.high, relay_spec.low, relay_spec.hysteresis);
     let load = match load {
         None => None,
         Some(l) => Some(Load::parse(l).map_err(|e| anyhow!("--load '{l}': {e}"))?),
@@ -983,13 +1028,13 @@ fn experiment_cmd(
             low,
             hysteresis,
         },
-        integrator: flags.iter().any(|f| f == "integrator"),
+        integrator,
         duration,
         dt,
         noise_std: noise,
         seed,
         load,
-        sampled: flags.iter().any(|f| f == "sampled"),
+        sampled,
     };
     if duration.is_finite() && dt.is_finite() && dt > 0.0 {
         loopstudio::limits::check_samples(duration / dt)
@@ -1002,14 +1047,28 @@ fn experiment_cmd(
     };
     if rec.diverged {
         let t_end = rec.t.last().copied().unwrap_or(0.0);
+        // the prediction of the exact periodic solution (METHODS 10.4), where the analysis runs
+        let prediction = loopstudio::analysis::analyze_plant(&g)
+            .ok()
+            .map(|a| loopstudio::analysis::relay_cycle::stabilisability(&g, &a))
+            .map(|st| {
+                let mut m = match (st.relay_stabilisable, &st.relay_reason) {
+                    (false, Some(r)) => format!(" (predicted: not relay-stabilisable: {r})"),
+                    (true, _) => {
+                        " (predicted: relay-stabilisable; the start was too far from the cycle)"
+                            .to_string()
+                    }
+                    (false, None) => String::new(),
+                };
+                if let Some(e) = st.suited_experiments.first() {
+                    m.push_str(&format!("; suited: {e}"));
+                }
+                m
+            })
+            .unwrap_or_default();
         errln!(
-            "experiment: the output diverged (|y| > 1e8 at t = {t_end}): the relay does not stabilise {}{}; no record written",
+            "experiment: the output diverged (|y| > 1e8 at t = {t_end}): the relay does not stabilise {}{prediction}; no record written",
             g.to_expression(),
-            if g.rhp_poles() > 0 && g.delay > 0.0 {
-                " (an unstable delayed plant is relay-stabilisable only for a short enough delay, e.g. theta/tau < ln 2 for the unstable FOPDT; try --inner-gain K)"
-            } else {
-                ""
-            }
         );
         return Ok(ExitCode::from(1));
     }
@@ -1026,16 +1085,7 @@ fn experiment_cmd(
             serde_json::to_string(l).unwrap_or_default()
         ));
     }
-    // the exact switching instants, for reference only (identify recovers them from t, u, y)
-    text.push_str("# switches =");
-    for (t, level) in &rec.switches {
-        text.push_str(&format!(" {t}:{level}"));
-    }
-    text.push('\n');
-    text.push_str("t,u,y\n");
-    for i in 0..rec.t.len() {
-        text.push_str(&format!("{},{},{}\n", rec.t[i], rec.u[i], rec.y[i]));
-    }
+    super::experiment_cmd::record_body(&mut text, Some(&rec.switches), &rec.t, &rec.u, &rec.y);
     loopstudio::report::write_atomic(out, text.as_bytes())
         .with_context(|| format!("--out '{}'", out.display()))?;
     errln!(
@@ -1045,6 +1095,28 @@ fn experiment_cmd(
         out.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--order auto | N | N,M` as `(order, numerator degree)`.
+fn parse_order(o: &str) -> Result<(Option<usize>, Option<usize>)> {
+    if o == "auto" {
+        return Ok((None, None));
+    }
+    let bad = || anyhow!("--order '{o}': expected auto, N (1, 2 or 3) or N,M with 0 <= M < N");
+    let (n, m) = match o.split_once(',') {
+        Some((n, m)) => (n.trim(), Some(m.trim())),
+        None => (o.trim(), None),
+    };
+    let n = n
+        .parse::<usize>()
+        .ok()
+        .filter(|n| (1..=3).contains(n))
+        .ok_or_else(bad)?;
+    let m = match m {
+        None => None,
+        Some(m) => Some(m.parse::<usize>().ok().filter(|m| *m < n).ok_or_else(bad)?),
+    };
+    Ok((Some(n), m))
 }
 
 /// Read a record for `identify`: a UTF-8 BOM is skipped; duplicate column names, a last line
@@ -1142,15 +1214,7 @@ fn identify_cmd(
         inner_gain: flags.inner_gain,
     };
     let x = read_record(data, "--data")?;
-    let order = match order {
-        "auto" => None,
-        o => Some(
-            o.parse::<usize>()
-                .ok()
-                .filter(|n| (1..=3).contains(n))
-                .ok_or_else(|| anyhow!("--order '{o}': expected auto, 1, 2 or 3"))?,
-        ),
-    };
+    let (order, numerator) = parse_order(order)?;
     let delay = match delay {
         "auto" => None,
         d => Some(
@@ -1178,6 +1242,7 @@ fn identify_cmd(
         trim,
         integrator,
         bias_compensation: true,
+        numerator,
     };
     let r = identify_with(&x, &settings, &opts)
         .with_context(|| format!("--data '{}'", data.display()))?;
@@ -1185,6 +1250,10 @@ fn identify_cmd(
     let (r, reduction) = supported_order(&x, &settings, &opts, r);
     let settings = IdentSettings {
         order: reduction.as_ref().map(|red| red.used).or(settings.order),
+        numerator: match (&reduction, settings.numerator) {
+            (Some(red), Some(m)) => Some(m.min(red.used.saturating_sub(1))),
+            (_, m) => m,
+        },
         ..settings
     };
     let val = validate(&x, &r, &settings, &opts);

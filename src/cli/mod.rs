@@ -1,6 +1,7 @@
 //! Argument definitions and command dispatch.
 
 mod commands;
+mod experiment_cmd;
 mod mpc_cmd;
 pub mod out;
 mod process_cmd;
@@ -105,11 +106,33 @@ pub enum Command {
     },
     /// A simulated relay test written as CSV (t,u,y; settings in # comment lines).
     Experiment {
+        /// A linear plant expression (or give --process).
         #[arg(allow_hyphen_values = true, long)]
-        plant: String,
-        /// high=..,low=..[,hysteresis=..][,integrator] or amplitude=..,bias=..[,hysteresis=..][,integrator]
+        plant: Option<String>,
+        /// A process: cstr-a | cstr-b | tank | a process file (.toml); the experiment runs around
+        /// one of its steady states and records deviation variables.
         #[arg(allow_hyphen_values = true, long)]
-        relay: String,
+        process: Option<String>,
+        /// Override a process parameter, KEY=VALUE (repeatable).
+        #[arg(allow_hyphen_values = true, long = "param")]
+        params: Vec<String>,
+        /// The process input whose steady states --at N counts (default: the process's own).
+        #[arg(allow_hyphen_values = true, long)]
+        input: Option<f64>,
+        /// The operating point: N (the N-th steady state for --input, 0 = lowest output) or
+        /// y=VALUE (the equilibrium with that output; its input follows).
+        #[arg(allow_hyphen_values = true, long)]
+        at: Option<String>,
+        /// high=..,low=..[,hysteresis=..][,integrator][,sampled] or amplitude=..[,bias=..][,hysteresis=..]
+        #[arg(allow_hyphen_values = true, long)]
+        relay: Option<String>,
+        /// The signed-square element u = bias + kq e|e|, |u - bias| <= umax (METHODS 11.2):
+        /// kq=..,umax=..[,bias=0][,kick=0.05][,kick_time=0.5]
+        #[arg(allow_hyphen_values = true, long)]
+        square: Option<String>,
+        /// Integration step of a nonlinear process (default: min(dt, 0.001)).
+        #[arg(allow_hyphen_values = true, long)]
+        step: Option<f64>,
         /// Length of the test (s).
         #[arg(allow_hyphen_values = true, long)]
         duration: f64,
@@ -135,7 +158,7 @@ pub enum Command {
     Identify {
         #[arg(allow_hyphen_values = true, long)]
         data: std::path::PathBuf,
-        /// auto | 1 | 2 | 3
+        /// auto | N (1, 2, 3) | N,M (numerator degree M < N, e.g. 2,1)
         #[arg(allow_hyphen_values = true, long, default_value = "auto")]
         order: String,
         /// auto | VALUE (s)

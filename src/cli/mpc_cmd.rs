@@ -294,7 +294,7 @@ pub fn mpc_cmd(a: &MpcArgs) -> Result<ExitCode> {
         dt: s.ts / 20.0,
         x0: Some(x0),
         u0,
-        force_rk4: false,
+        ..Default::default()
     };
     let tr = loopstudio::simulate_loop(p.as_ref(), c.control(), &sc, &ls).context("simulation")?;
     let k = tr.t.len().min(a.steps);

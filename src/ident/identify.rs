@@ -26,6 +26,8 @@ pub struct IdentSettings {
     pub integrator: bool,
     /// Bias-compensated LS when the record is noisy (METHODS 5.3).
     pub bias_compensation: bool,
+    /// The numerator degree `m` with a fixed `order` (`None`: 0, the all-pole model).
+    pub numerator: Option<usize>,
 }
 
 /// A candidate of the order scan.
@@ -326,15 +328,25 @@ pub(super) fn delay_bound(x: &Experiment, rf: &RelayFigures) -> f64 {
 /// The structures `(n, m)` to fit: the fixed order, or the candidates of METHODS 7.2.
 fn structures(s: &IdentSettings) -> Result<Vec<(usize, usize)>, IdentError> {
     let structures: Vec<(usize, usize)> = match s.order {
-        Some(n) => vec![(n, 0)],
+        Some(n) => vec![(n, s.numerator.unwrap_or(0))],
         None => vec![(1, 0), (2, 0), (2, 1), (3, 0), (3, 1)],
     };
-    for &(n, _) in &structures {
+    for &(n, m) in &structures {
         if !(1..=4).contains(&n) {
             return Err(IdentError::Invalid(format!(
                 "order {n}: expected 1, 2, 3 or 4"
             )));
         }
+        if m >= n {
+            return Err(IdentError::Invalid(format!(
+                "numerator degree {m} with order {n}: a strictly proper model needs m < n"
+            )));
+        }
+    }
+    if s.order.is_none() && s.numerator.is_some() {
+        return Err(IdentError::Invalid(
+            "a numerator degree needs a fixed order (e.g. order 2 with numerator 1)".into(),
+        ));
     }
     Ok(structures)
 }

@@ -621,6 +621,7 @@ pub fn supported_order(
         .filter_map(|k| {
             let sk = IdentSettings {
                 order: Some(k),
+                numerator: s.numerator.map(|m| m.min(k - 1)),
                 ..s.clone()
             };
             super::identify_with(x, &sk, o).ok()

@@ -83,6 +83,8 @@ pub struct LoopSettings {
     pub u0: f64,
     /// Force RK4 even for a linear process (for cross-checks).
     pub force_rk4: bool,
+    /// The run stops as diverged when the measured output leaves `[-limit, limit]`.
+    pub divergence_limit: f64,
 }
 
 impl Default for LoopSettings {
@@ -93,6 +95,7 @@ impl Default for LoopSettings {
             x0: None,
             u0: 0.0,
             force_rk4: false,
+            divergence_limit: 1e12,
         }
     }
 }
@@ -154,22 +157,48 @@ impl InputLine {
     }
 }
 
-/// Measured output history for the measurement delay: fine samples, linear interpolation.
+/// Measured output history for the measurement delay: fine samples and, with a delay, the
+/// output's slopes at both ends of each piece (the input of the piece, so that a jump of `y'`
+/// at an input change is kept), interpolated by cubic Hermite (fourth order in the step).
 struct OutputLine {
     t: Vec<f64>,
     y: Vec<f64>,
+    /// `(y'(t_i+), y'(t_{i+1}-))` of piece `i`; empty without a delay.
+    slopes: Vec<(f64, f64)>,
     delay: f64,
 }
 
+/// `dy/dt = h'(x) f(x, w)`.
+fn output_slope(p: &dyn Process, x: &DVector<f64>, w: f64) -> f64 {
+    let mut f = vec![0.0; x.len()];
+    p.rhs(x.as_slice(), w, &mut f);
+    p.output_gradient(x.as_slice())
+        .iter()
+        .zip(&f)
+        .map(|(g, v)| g * v)
+        .sum()
+}
+
 impl OutputLine {
+    /// Append the state reached at `t` from `x_old` under the input `w`.
+    fn push(&mut self, p: &dyn Process, t: f64, x_old: &DVector<f64>, x: &DVector<f64>, w: f64) {
+        self.t.push(t);
+        self.y.push(p.output(x.as_slice()));
+        if self.delay > 0.0 {
+            self.slopes
+                .push((output_slope(p, x_old, w), output_slope(p, x, w)));
+        }
+    }
+
     /// The first instant in `(a, b]` where the delayed output crosses `level` in the direction
     /// given (linear interpolation of the stored samples).
     fn crossing(&self, a: f64, b: f64, level: f64, rising: bool) -> Option<f64> {
         let (ya, yb) = (self.at(a), self.at(b));
+        // an output resting on the level leaves it at the crossing (e = 0 keeps the relay)
         let hit = if rising {
-            ya < level && yb >= level
+            ya <= level && yb > level
         } else {
-            ya > level && yb <= level
+            ya >= level && yb < level
         };
         if !hit {
             return None;
@@ -178,7 +207,7 @@ impl OutputLine {
         for _ in 0..60 {
             let m = 0.5 * (lo + hi);
             let ym = self.at(m);
-            let before = if rising { ym < level } else { ym > level };
+            let before = if rising { ym <= level } else { ym >= level };
             if before {
                 lo = m;
             } else {
@@ -198,8 +227,19 @@ impl OutputLine {
             return *self.y.last().unwrap_or(&0.0);
         }
         let (t0, t1) = (self.t[i - 1], self.t[i]);
-        let s = (tq - t0) / (t1 - t0);
-        self.y[i - 1] + s * (self.y[i] - self.y[i - 1])
+        let h = t1 - t0;
+        let s = (tq - t0) / h;
+        let (y0, y1) = (self.y[i - 1], self.y[i]);
+        match self.slopes.get(i - 1) {
+            Some(&(d0, d1)) => {
+                let h00 = (1.0 + 2.0 * s) * (1.0 - s) * (1.0 - s);
+                let h10 = s * (1.0 - s) * (1.0 - s);
+                let h01 = s * s * (3.0 - 2.0 * s);
+                let h11 = s * s * (s - 1.0);
+                h00 * y0 + h10 * h * d0 + h01 * y1 + h11 * h * d1
+            }
+            None => y0 + s * (y1 - y0),
+        }
     }
 }
 
@@ -240,6 +280,7 @@ pub fn simulate_loop(
     let mut out = OutputLine {
         t: vec![0.0],
         y: vec![process.output(x.as_slice())],
+        slopes: Vec::new(),
         delay: process.measurement_delay(),
     };
     let mut exact = if s.force_rk4 {
@@ -273,7 +314,7 @@ pub fn simulate_loop(
         tr.d.push(scenario.load.at(t));
         tr.u.push(o.u);
         tr.y.push(ym);
-        if !x.iter().all(|v| v.is_finite()) || ym.abs() > 1e12 {
+        if !x.iter().all(|v| v.is_finite()) || !(ym.abs() <= s.divergence_limit) {
             tr.diverged = true;
             break;
         }
@@ -299,20 +340,20 @@ pub fn simulate_loop(
                 let y0 = process.output(x.as_slice());
                 let y1 = process.output(x_new.as_slice());
                 let crossed = if sw.rising {
-                    y0 < sw.level && y1 >= sw.level
+                    y0 <= sw.level && y1 > sw.level
                 } else {
-                    y0 > sw.level && y1 <= sw.level
+                    y0 >= sw.level && y1 < sw.level
                 };
                 // with a measurement delay the measured crossing is a past crossing of y,
                 // located on the stored output (delays of at least one integration step)
                 if out.delay >= te - tc && out.delay > 0.0 {
                     if let Some(tcross) = out.crossing(tc, te, sw.level, sw.rising) {
-                        x = match &mut exact {
+                        let x_new = match &mut exact {
                             Some(e) => e.advance(&x, w, tcross - tc),
                             None => rk4(process, &x, w, tcross - tc),
                         };
-                        out.t.push(tcross);
-                        out.y.push(process.output(x.as_slice()));
+                        out.push(process, tcross, &x, &x_new, w);
+                        x = x_new;
                         let u_new = control.switch(tcross);
                         input.push(tcross, u_new);
                         tr.events.push((tcross, u_new));
@@ -323,12 +364,12 @@ pub fn simulate_loop(
                 if crossed && out.delay == 0.0 {
                     let frac = locate(process, &x, w, te - tc, sw.level, &mut exact);
                     let ts_ = tc + frac;
-                    x = match &mut exact {
+                    let x_new = match &mut exact {
                         Some(e) => e.advance(&x, w, frac),
                         None => rk4(process, &x, w, frac),
                     };
-                    out.t.push(ts_);
-                    out.y.push(process.output(x.as_slice()));
+                    out.push(process, ts_, &x, &x_new, w);
+                    x = x_new;
                     let u_new = control.switch(ts_);
                     input.push(ts_, u_new);
                     tr.events.push((ts_, u_new));
@@ -336,10 +377,9 @@ pub fn simulate_loop(
                     continue;
                 }
             }
+            out.push(process, te, &x, &x_new, w);
             x = x_new;
             tc = te;
-            out.t.push(tc);
-            out.y.push(process.output(x.as_slice()));
         }
     }
     Ok(tr)
@@ -363,13 +403,14 @@ fn locate(
         p.output(xs.as_slice()) - level
     };
     let (mut a, mut b) = (0.0, h);
-    let fa = prop(a);
+    // the first instant past the level: an output resting on it counts as before
+    let fb = prop(b);
     for _ in 0..50 {
         let m = 0.5 * (a + b);
-        if prop(m) * fa > 0.0 {
-            a = m;
-        } else {
+        if prop(m) * fb > 0.0 {
             b = m;
+        } else {
+            a = m;
         }
     }
     0.5 * (a + b)

@@ -16,6 +16,7 @@
 
 pub mod discretize;
 pub mod engine;
+pub mod experiment;
 pub mod inner;
 pub mod relay;
 

@@ -1159,6 +1159,7 @@ fn resolve_identify(ctx: &Ctx, t: &RawTask) -> Result<IdentifyTask, ProblemFileE
             trim,
             integrator,
             bias_compensation,
+            numerator: None,
         },
         order_from_plant,
     })

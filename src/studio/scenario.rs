@@ -871,7 +871,7 @@ fn run_one(
         dt: (ts / 10.0).min(0.01 * t.duration),
         x0: Some(x0.to_vec()),
         u0,
-        force_rk4: false,
+        ..Default::default()
     };
     match simulate_loop(p.process.as_ref(), c.as_mut(), &sc, &s) {
         Err(e) => res.reason = Some(e.to_string()),

@@ -474,6 +474,7 @@ fn identification_from_continuously_switched_records() {
             trim: false,
             integrator: false,
             bias_compensation: true,
+            numerator: None,
         };
         let r = identify(&x, &s).unwrap();
         let truth = plant(g);

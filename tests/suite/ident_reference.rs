@@ -49,6 +49,7 @@ fn settings(order: Option<usize>, q: usize) -> IdentSettings {
         trim: q > 0,
         integrator: false,
         bias_compensation: true,
+        numerator: None,
     }
 }
 
@@ -226,6 +227,7 @@ fn load_disturbances_are_removed_by_the_frequency_weight() {
             trim: false,
             integrator: false,
             bias_compensation: true,
+            numerator: None,
         },
     )
     .unwrap();
@@ -312,6 +314,7 @@ fn relay_with_integrator_locks_near_w90() {
             trim: false,
             integrator: true,
             bias_compensation: true,
+            numerator: None,
         },
     )
     .unwrap();
@@ -372,6 +375,7 @@ fn bias_compensated_ls_removes_the_noise_bias() {
         for seed in 1..=6 {
             let s = IdentSettings {
                 bias_compensation: bc,
+                numerator: None,
                 ..settings(Some(2), 0)
             };
             let r = identify(&record(g, relay, false, 60.0, None, 0.05, seed), &s).unwrap();

@@ -35,6 +35,7 @@ fn settings(order: Option<usize>) -> IdentSettings {
         trim: false,
         integrator: false,
         bias_compensation: true,
+        numerator: None,
     }
 }
 

@@ -10,10 +10,12 @@ mod ident_reference;
 mod ident_validation;
 mod mpc;
 mod nlcontrol;
+mod process_experiment;
 mod properties;
 mod scenario;
 mod sim_reference;
 mod spec_round_trip;
+mod stabilisability;
 mod studio;
 mod tuning_reference;
 

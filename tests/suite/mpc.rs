@@ -339,6 +339,7 @@ fn tank_receding_horizon_with_the_dmc_observer_methods_19_4() {
         x0: Some(vec![1.0]),
         u0: 1.0,
         force_rk4: false,
+        ..Default::default()
     };
     let mut out = Vec::new();
     for lin in [Linearisation::Successive, Linearisation::Fixed] {
@@ -410,6 +411,7 @@ fn cstr_run(observer: ObserverKind) -> Trace {
         x0: Some(plant_x0),
         u0,
         force_rk4: false,
+        ..Default::default()
     };
     simulate_loop(&cstr, &mut c, &sc, &ls).unwrap()
 }

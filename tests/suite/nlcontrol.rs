@@ -28,6 +28,7 @@ fn run(
         x0: Some(x0),
         u0,
         force_rk4: false,
+        ..Default::default()
     };
     simulate_loop(p, c, sc, &s).unwrap()
 }
