@@ -1258,11 +1258,22 @@ fn identify_cmd(
     };
     let val = validate(&x, &r, &settings, &opts);
     let p = &r.plant;
+    let types = loopstudio::ident::type_check(&x, &r);
     let rejected = band_check(p, &x, r.relay.period)
-        .map(|m| format!("{m}: the fit is not trustworthy, try a lower --order"));
+        .map(|m| format!("{m}: the fit is not trustworthy, try a lower --order"))
+        .or_else(|| {
+            types.as_ref().filter(|t| !t.ok).map(|t| {
+                format!(
+                    "type check (METHODS 12.1): the model is {} but {}",
+                    t.model_type, t.evidence
+                )
+            })
+        });
     let v = json!({
         "status": if rejected.is_some() { "rejected" } else { "ok" },
         "reason": rejected,
+        "type_check": types,
+        "input": if x.held_input() { "sampled (held): square element" } else { "relay" },
         "order_reduction": reduction,
         "model": {"num": p.tf.num.descending(), "den": p.tf.den.descending(), "delay": p.delay},
         "expression": p.to_expression(),
@@ -1375,21 +1386,23 @@ fn joint_cmd(
     integrator: bool,
     json_out: bool,
 ) -> Result<ExitCode> {
-    use loopstudio::ident::identify_joint;
+    use loopstudio::ident::identify_joint_with;
     if integrator || delay != "auto" || disturbance != "none" {
-        return Err(anyhow!("--joint: the joint fit takes the plain record in --data and the integrator record in --joint, with auto delay and no disturbance option"));
+        return Err(anyhow!("--joint: the joint fit takes the plain relay record in --data and the relay + integrator or square-element record in --joint, with auto delay and no disturbance option"));
     }
-    let n = match order {
-        "auto" => 2,
-        o => o
-            .parse::<usize>()
-            .ok()
-            .filter(|n| (1..=3).contains(n))
-            .ok_or_else(|| anyhow!("--order '{o}': expected 1, 2 or 3"))?,
+    let (n, num) = match parse_order(order)? {
+        (None, _) => (2, 0),
+        (Some(n), m) => (n, m.unwrap_or(0)),
     };
     let read = read_record;
+    let second = read(joint, "--joint")?;
+    let second_kind = if second.held_input() {
+        "square-element"
+    } else {
+        "relay + integrator"
+    };
     let (m, fit) =
-        identify_joint(&read(data, "--data")?, &read(joint, "--joint")?, n).context("joint fit")?;
+        identify_joint_with(&read(data, "--data")?, &second, n, num).context("joint fit")?;
     let v = json!({
         "model": {"num": m.tf.num.descending(), "den": m.tf.den.descending(), "delay": m.delay},
         "expression": m.to_expression(),
@@ -1398,6 +1411,8 @@ fn joint_cmd(
         "static_gain": m.static_gain(),
         "fit": fit.loss,
         "joint": true,
+        "joint_record": second_kind,
+        "numerator_degree": num,
     });
     if json_out {
         print_json(&v)?;

@@ -25,6 +25,30 @@ pub struct Experiment {
     pub dt: f64,
     /// The relay hysteresis, when the record states it (a `# ... hysteresis = X` comment).
     pub hysteresis: Option<f64>,
+    /// The signed-square element of a square-element record (its `# square kq = ..` comment);
+    /// such a record's input (more than two levels) is taken as held between the samples.
+    pub square: Option<SquareParams>,
+}
+
+/// The settings of the signed-square element (METHODS 11.2) as a record states them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct SquareParams {
+    pub kq: f64,
+    pub bias: f64,
+    pub umax: f64,
+    pub kick: f64,
+    pub kick_time: f64,
+}
+
+impl Experiment {
+    /// True when the input is a sampled, held signal (more than two levels: the square
+    /// element), not a relay's two levels.
+    pub fn held_input(&self) -> bool {
+        let mut levels: Vec<u64> = self.switches.iter().map(|s| s.1.to_bits()).collect();
+        levels.sort_unstable();
+        levels.dedup();
+        levels.len() > 2
+    }
 }
 
 impl Experiment {
@@ -81,14 +105,10 @@ impl Experiment {
                 "no switching in u: the record is not a relay test".into(),
             ));
         }
+        // more than two levels: a sampled element's output (the square element), held between
+        // the samples, so the logged instants are the exact ones
         let levels: std::collections::BTreeSet<u64> = u.iter().map(|x| x.to_bits()).collect();
-        if levels.len() > 2 {
-            return Err(IdentError::Data(format!(
-                "u takes {} levels: a relay test has two",
-                levels.len()
-            )));
-        }
-        if !sampled {
+        if !sampled && levels.len() <= 2 {
             let high = u.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             recover_switch_instants(&t, &y, &mut switches, high, hysteresis.unwrap_or(0.0));
         }
@@ -127,6 +147,7 @@ impl Experiment {
             switches,
             dt,
             hysteresis,
+            square: None,
         })
     }
 }
@@ -257,5 +278,31 @@ pub fn read_csv(text: &str) -> Result<Experiment, IdentError> {
         .lines()
         .filter(|l| l.trim_start().starts_with('#'))
         .any(|l| l.contains("decision = sampled"));
-    Experiment::from_record(t, u, y, hysteresis, sampled)
+    let mut x = Experiment::from_record(t, u, y, hysteresis, sampled)?;
+    x.square = text
+        .lines()
+        .filter(|l| l.trim_start().starts_with('#'))
+        .find_map(|l| l.split("# square ").nth(1).and_then(parse_square_comment));
+    Ok(x)
+}
+
+/// `kq = 1, bias = 0, umax = 50, kick = 0.05, kick_time = 0.5 ...` as written by `experiment`.
+fn parse_square_comment(rest: &str) -> Option<SquareParams> {
+    let get = |k: &str| -> Option<f64> {
+        rest.split(',').find_map(|item| {
+            let (a, b) = item.split_once('=')?;
+            if a.trim() == k {
+                b.split_whitespace().next()?.parse().ok()
+            } else {
+                None
+            }
+        })
+    };
+    Some(SquareParams {
+        kq: get("kq")?,
+        bias: get("bias").unwrap_or(0.0),
+        umax: get("umax")?,
+        kick: get("kick").unwrap_or(0.0),
+        kick_time: get("kick_time").unwrap_or(0.0),
+    })
 }

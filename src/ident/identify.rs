@@ -355,19 +355,38 @@ fn structures(s: &IdentSettings) -> Result<Vec<(usize, usize)>, IdentError> {
 /// of window rows share the unknowns of `A y = B u` (the integrator block models `p A y = B u`),
 /// each block normalised by its own `|r|` so that the tests weigh equally, with one delay scan.
 /// The plain test pins the model near w180 and DC, the integrator test near w90: a reduced model
-/// valid over the band that matters for control.
+/// valid over the band that matters for control. The second record may also be a
+/// square-element record (METHODS 12.1: its held input, the same model `A y = B u`), which adds
+/// the low-frequency information of the minimum point to the relay's maximum point.
 pub fn identify_joint(
     plain: &Experiment,
     integ: &Experiment,
     n: usize,
+) -> Result<(Plant, Fit), IdentError> {
+    identify_joint_with(plain, integ, n, 0)
+}
+
+/// [`identify_joint`] with numerator degree `m < n`.
+pub fn identify_joint_with(
+    plain: &Experiment,
+    integ: &Experiment,
+    n: usize,
+    m: usize,
 ) -> Result<(Plant, Fit), IdentError> {
     if !(1..=3).contains(&n) {
         return Err(IdentError::Invalid(format!(
             "order {n}: expected 1, 2 or 3"
         )));
     }
+    if m >= n {
+        return Err(IdentError::Invalid(format!(
+            "numerator degree {m} with order {n}: a strictly proper model needs m < n"
+        )));
+    }
     let rp = relay_figures(plain)?;
     let ri = relay_figures(integ)?;
+    // a square-element record is a plain block; a relay record the relay + integrator test
+    let second_integrator = !integ.held_input();
     let base = |rf: &RelayFigures, x: &Experiment, integrator: bool| Transform {
         q: 0,
         window: rf.period,
@@ -378,11 +397,11 @@ pub fn identify_joint(
         noise_var: 0.0,
         inner_gain: 0.0,
     };
-    let (tp, ti) = (base(&rp, plain, false), base(&ri, integ, true));
+    let (tp, ti) = (base(&rp, plain, false), base(&ri, integ, second_integrator));
     let (wp, wi) = (windows(plain, n, &tp), windows(integ, n, &ti));
     let stacked = |theta: f64| -> Option<(Vec<f64>, f64, f64)> {
-        let a = build_rows(plain, &wp, 0, theta, false, false, 0.0);
-        let b = build_rows(integ, &wi, 0, theta, true, false, 0.0);
+        let a = build_rows(plain, &wp, m, theta, false, false, 0.0);
+        let b = build_rows(integ, &wi, m, theta, second_integrator, false, 0.0);
         let na = a.r.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
         let nb = b.r.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
         let mut phi: Vec<Vec<f64>> = a
@@ -419,7 +438,7 @@ pub fn identify_joint(
         stacked(th).ok_or_else(|| IdentError::Data("the joint fit failed".into()))?;
     let fit = Fit {
         n,
-        m: 0,
+        m,
         theta: th,
         a: x[..n].to_vec(),
         b: x[n..].to_vec(),

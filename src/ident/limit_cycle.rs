@@ -31,6 +31,9 @@ pub struct RelayFigures {
 
 /// Limit-cycle analysis; needs at least two full relay cycles.
 pub fn relay_figures(x: &Experiment) -> Result<RelayFigures, IdentError> {
+    if x.held_input() {
+        return oscillation_figures(x);
+    }
     let mut levels: Vec<f64> = x.switches.iter().map(|s| s.1).collect();
     levels.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
     levels.dedup();
@@ -154,4 +157,88 @@ pub fn atv_fopdt(k: f64, rf: &RelayFigures) -> Option<Plant> {
     let tau = (kk * kk - 1.0).sqrt() / wu;
     let theta = (std::f64::consts::PI - (tau * wu).atan()) / wu;
     Plant::fopdt(k, tau, theta).ok()
+}
+
+/// The figures of a record whose input is not a relay (the square element, METHODS 11.2): the
+/// period from the upward crossings of the output's mean over the last periods, the amplitude,
+/// the static gain `mean y / mean u` over whole periods, and as `ultimate_gain` the square
+/// element's describing-function gain `8 kq a / (3 pi)` at the cycle (the minimum-point
+/// estimate; NaN when the record does not state kq). A record that settles to a static point (a
+/// type I plant) has no period: the error gives `u/y = G(0)`.
+pub fn oscillation_figures(x: &Experiment) -> Result<RelayFigures, IdentError> {
+    let n = x.y.len();
+    let half = n / 2;
+    let tail = &x.y[half..];
+    let m = tail.iter().sum::<f64>() / tail.len() as f64;
+    let (ymax, ymin) = tail
+        .iter()
+        .fold((f64::NEG_INFINITY, f64::INFINITY), |(a, b), &y| {
+            (a.max(y), b.min(y))
+        });
+    let scale = x.y.iter().fold(0.0f64, |a, &y| a.max(y.abs()));
+    let ups: Vec<f64> = (half + 1..n)
+        .filter(|&i| x.y[i - 1] < m && x.y[i] >= m)
+        .map(|i| x.t[i - 1] + (x.t[i] - x.t[i - 1]) * (m - x.y[i - 1]) / (x.y[i] - x.y[i - 1]))
+        .collect();
+    if ymax - ymin <= 1e-6 * scale.max(1e-300) || ups.len() < 3 {
+        let (u, y) = (x.u[n - 1], x.y[n - 1]);
+        // settled: the last tenth of the record is flat within 1 %
+        let last = &x.y[n - n / 10..];
+        let spread = last.iter().fold(f64::NEG_INFINITY, |a, &v| a.max(v))
+            - last.iter().fold(f64::INFINITY, |a, &v| a.min(v));
+        return Err(IdentError::Data(format!(
+            "the output does not oscillate in the second half of the record{}: identification needs a limit cycle",
+            if y != 0.0 && spread <= 1e-2 * y.abs() {
+                format!(
+                    " (it settled to a static point, u/y = {:.6}: a type I plant's G(0), METHODS 11.2)",
+                    u / y
+                )
+            } else {
+                String::new()
+            }
+        )));
+    }
+    let k = ups.len() - 1;
+    let k3 = 3.min(k);
+    let period = (ups[k] - ups[k - k3]) / k3 as f64;
+    let (ta, tb) = (ups[k - k3], ups[k]);
+    // whole periods: the held input integrates exactly from its switching list
+    let mut ui = 0.0;
+    for (j, sw) in x.switches.iter().enumerate() {
+        let end = x.switches.get(j + 1).map_or(tb, |q| q.0).min(tb);
+        let start = sw.0.max(ta);
+        if end > start {
+            ui += sw.1 * (end - start);
+        }
+    }
+    let (mut sy, mut cnt) = (0.0f64, 0.0f64);
+    for i in 0..n {
+        if x.t[i] >= ta && x.t[i] < tb {
+            sy += x.y[i];
+            cnt += 1.0;
+        }
+    }
+    let ubar = ui / (tb - ta);
+    let ybar = sy / cnt.max(1.0);
+    let amplitude = 0.5 * (ymax - ymin);
+    let umax = x.u[half..].iter().fold(0.0f64, |a, &u| a.max(u.abs()));
+    let static_gain = if ubar.abs() > 1e-3 * umax.max(1e-300) {
+        Some(ybar / ubar)
+    } else {
+        None
+    };
+    let (kq, bias) = x.square.map_or((f64::NAN, f64::NAN), |q| (q.kq, q.bias));
+    Ok(RelayFigures {
+        amplitude,
+        period,
+        ultimate_frequency: 2.0 * std::f64::consts::PI / period,
+        ultimate_gain: 8.0 * kq * amplitude / (3.0 * std::f64::consts::PI),
+        static_gain,
+        integrating: false,
+        relay_amplitude: f64::NAN,
+        relay_bias: bias,
+        cycles: k,
+        point_phase_deg: -180.0,
+        ultimate_gain_corrected: 8.0 * kq * amplitude / (3.0 * std::f64::consts::PI),
+    })
 }

@@ -31,13 +31,16 @@ pub mod search;
 pub mod transform;
 pub mod validation;
 
-pub use experiment::{noise_std, read_csv, Experiment, IdentError};
+pub use experiment::{noise_std, read_csv, Experiment, IdentError, SquareParams};
 pub use identify::{
-    identify, identify_joint, identify_with, Candidate, IdentOptions, IdentSettings, Identified,
-    WindowCandidate, WindowChoice, WindowReport, WINDOW_FACTORS,
+    identify, identify_joint, identify_joint_with, identify_with, Candidate, IdentOptions,
+    IdentSettings, Identified, WindowCandidate, WindowChoice, WindowReport, WINDOW_FACTORS,
 };
 pub use limit_cycle::{atv_fopdt, relay_figures, RelayFigures};
 pub use lsq::{model_of, Fit};
 pub use search::scan_delay;
 pub use transform::Transform;
-pub use validation::{band_check, supported_order, validate, OrderReduction, Validation};
+pub use validation::{
+    band_check, predicted_cycle, supported_order, type_check, validate, OrderReduction, TypeCheck,
+    Validation,
+};

@@ -147,6 +147,51 @@ fn check_cycle(r: &Identified, c: &super::RelayFigures) -> CycleCheck {
     }
 }
 
+/// The model under the record's square element (METHODS 12.1 step 5: by simulation), sampled
+/// and held at the record's period, as long as the record.
+fn predicted_square_cycle(x: &Experiment, model: &Plant) -> Result<super::RelayFigures, String> {
+    use crate::sim::experiment::{
+        process_experiment, Element, ExperimentOutcome, OperatingPoint, ProcessExperiment,
+    };
+    let q = x
+        .square
+        .ok_or("the record does not state its square element (a '# square kq = ..' comment): no prediction")?;
+    let p = crate::process::LinearProcess::new(model).map_err(|e| e.to_string())?;
+    let op = OperatingPoint {
+        x: vec![0.0; crate::process::Process::states(&p)],
+        u: 0.0,
+        y: 0.0,
+    };
+    let e = ProcessExperiment {
+        element: Element::Square {
+            kq: q.kq,
+            bias: q.bias,
+            umax: q.umax,
+            kick: q.kick,
+            kick_time: q.kick_time,
+        },
+        duration: x.t[x.t.len() - 1] - x.t[0],
+        dt: x.dt,
+        step: x.dt,
+        noise_std: 0.0,
+        seed: 1,
+        load: None,
+    };
+    let rec = match process_experiment(&p, &op, &e).map_err(|e| e.to_string())? {
+        ExperimentOutcome::Record(r) => r,
+        ExperimentOutcome::Diverged { t, .. } => {
+            return Err(format!(
+                "the model diverges under the square element (at t = {t}): no limit cycle"
+            ))
+        }
+    };
+    let mut ex = Experiment::from_record(rec.t, rec.u, rec.y, None, true)
+        .map_err(|e| format!("the model's square-element loop: {e}"))?;
+    ex.square = x.square;
+    super::limit_cycle::oscillation_figures(&ex)
+        .map_err(|e| format!("the model's square-element loop has no limit cycle: {e}"))
+}
+
 /// The record's relay: its two levels and hysteresis.
 fn record_relay(x: &Experiment) -> Relay {
     let lo = x.switches.iter().map(|s| s.1).fold(f64::INFINITY, f64::min);
@@ -170,6 +215,9 @@ pub fn predicted_cycle(
     s: &IdentSettings,
     o: &IdentOptions,
 ) -> Result<super::RelayFigures, String> {
+    if x.held_input() {
+        return predicted_square_cycle(x, model);
+    }
     let e = RelayExperiment {
         relay: record_relay(x),
         integrator: s.integrator,
@@ -192,6 +240,7 @@ pub fn predicted_cycle(
         switches: rec.switches,
         dt: x.dt,
         hysteresis: x.hysteresis,
+        square: x.square,
     };
     if ex.y.iter().any(|v| !v.is_finite() || v.abs() > 1e7) {
         return Err("the model diverges under the relay: no limit cycle".into());
@@ -402,6 +451,7 @@ fn refit_on(
             .collect(),
         dt: x.dt,
         hysteresis: x.hysteresis,
+        square: x.square,
     };
     let rf = relay_figures(&part).ok()?;
     let mut tr = transform_for(&part, s, o, r.windows.length);
@@ -675,4 +725,55 @@ pub fn supported_order(
         }
         None => (first, None),
     }
+}
+
+/// The type check of METHODS 12.1 step 4: the model's unstable type must agree with what the
+/// experiment shows. A square-element record that oscillates puts the minimum point at w1 > 0
+/// (types II and III; a stable plant lets the element settle and a type I plant gives a static
+/// point, METHODS 11.2); a relay record whose DC ratio (`mean y / mean u`) is negative has
+/// G(0) < 0, which among the three types only type I has.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TypeCheck {
+    pub ok: bool,
+    /// The model's type: "stable", "integrating", "I", "II", "III" or "unstable".
+    pub model_type: String,
+    /// What the experiment allows and why.
+    pub evidence: String,
+}
+
+/// [`TypeCheck`] of `r` against the record `x`; `None` when the record says nothing about the
+/// type (a positive DC ratio or none).
+pub fn type_check(x: &Experiment, r: &Identified) -> Option<TypeCheck> {
+    use crate::model::{PlantClass, UnstableType};
+    let p = &r.plant;
+    let model_type = match (p.class(), p.unstable_type()) {
+        (_, Some(UnstableType::I)) => "I",
+        (_, Some(UnstableType::II)) => "II",
+        (_, Some(UnstableType::III)) => "III",
+        (PlantClass::Stable, None) => "stable",
+        (PlantClass::Integrating, None) => "integrating",
+        _ => "unstable",
+    }
+    .to_string();
+    if x.held_input() {
+        let ok = model_type == "II" || model_type == "III";
+        return Some(TypeCheck {
+            ok,
+            evidence: format!(
+                "the square element oscillates (w = {:.4} rad/s): the minimum point is at w1 > 0, types II or III",
+                r.relay.ultimate_frequency
+            ),
+            model_type,
+        });
+    }
+    let k = r.relay.static_gain?;
+    if k < 0.0 {
+        let ok = model_type == "I";
+        return Some(TypeCheck {
+            ok,
+            evidence: format!("the DC ratio {k:.4} < 0: G(0) < 0, type I"),
+            model_type,
+        });
+    }
+    None
 }

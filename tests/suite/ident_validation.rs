@@ -205,6 +205,7 @@ fn covariance_band_calibration() {
             switches: rec.switches,
             dt: 0.01,
             hysteresis: Some(0.1),
+            square: None,
         };
         let o = IdentOptions::default();
         let s = settings(Some(1));

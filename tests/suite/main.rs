@@ -7,6 +7,7 @@ mod cli;
 mod design_reference;
 mod engine;
 mod ident_reference;
+mod ident_unstable;
 mod ident_validation;
 mod mpc;
 mod nlcontrol;
