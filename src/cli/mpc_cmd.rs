@@ -319,11 +319,15 @@ pub fn mpc_cmd(a: &MpcArgs) -> Result<ExitCode> {
     let recs = &m.records()[..k.min(m.records().len())];
     let mut stats = loopstudio::numeric::qp::QpStats::default();
     for rec in recs {
-        stats.solves += 1;
-        stats.fallbacks += usize::from(rec.fallback);
-        stats.total_us += rec.solve_us;
-        stats.max_us = stats.max_us.max(rec.solve_us);
-        *stats.statuses.entry(rec.status.clone()).or_insert(0) += 1;
+        match rec.path {
+            Some(path) => stats.record(path, rec.fallback, rec.solve_us, 0, &rec.status),
+            // a held move (no QP solved): counted as a solve with its status, no path
+            None => {
+                stats.solves += 1;
+                stats.fallbacks += usize::from(rec.fallback);
+                *stats.statuses.entry(rec.status.clone()).or_insert(0) += 1;
+            }
+        }
     }
     let binding = recs.iter().any(|rec| rec.binding);
     let gain = m.unconstrained_gain_first_row().map(|g| g.to_vec());
@@ -357,6 +361,10 @@ pub fn mpc_cmd(a: &MpcArgs) -> Result<ExitCode> {
             "mean_solve_us": stats.mean_us(),
             "max_solve_us": stats.max_us,
             "statuses": stats.statuses,
+            "clarabel_calls": stats.clarabel_calls,
+            "shortcut_hits": stats.shortcut_hits(),
+            "shortcut_unconstrained": stats.shortcut_unconstrained,
+            "shortcut_active_set": stats.shortcut_active_set,
         },
     });
     if a.json {

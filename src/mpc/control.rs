@@ -24,6 +24,8 @@ pub struct MpcRecord {
     /// The QP status, or the reason the move was held (`error: ...`).
     pub status: String,
     pub solve_us: f64,
+    /// Which path solved the QP (none when the move was held).
+    pub path: Option<crate::numeric::qp::QpPath>,
 }
 
 /// How a process's model follows the operating point.
@@ -392,16 +394,44 @@ impl Control for Mpc {
                 } else {
                     ControlStatus::Ok
                 };
-                (du, st, (mv.binding, mv.fallback, mv.status, mv.solve_us))
+                (
+                    du,
+                    st,
+                    (
+                        mv.binding,
+                        mv.fallback,
+                        mv.status,
+                        mv.solve_us,
+                        Some(mv.path),
+                    ),
+                )
             }
             // no usable data this sample: hold the input, an outcome, not a panic
             Err(e) => (
                 0.0,
                 ControlStatus::Fallback,
-                (true, true, format!("error: {e}"), 0.0),
+                (true, true, format!("error: {e}"), 0.0, None),
             ),
         };
-        let u = self.u_prev + du;
+        let mut u = self.u_prev + du;
+        let mut du = du;
+        if !rec.1 {
+            // a QP solution on an active input limit (the KKT-verified shortcut's lies on it, not
+            // strictly inside like an interior point's) can be an ulp beyond it after the sum
+            let s = &self.settings;
+            let near = |lim: f64| 1e-9 * (1.0 + lim.abs());
+            let lim = if u > s.u_max && u - s.u_max <= near(s.u_max) {
+                Some(s.u_max)
+            } else if u < s.u_min && s.u_min - u <= near(s.u_min) {
+                Some(s.u_min)
+            } else {
+                None
+            };
+            if let Some(l) = lim {
+                u = l;
+                du = u - self.u_prev;
+            }
+        }
         self.advance(u, du);
         self.u_prev = u;
         self.records.push(MpcRecord {
@@ -411,6 +441,7 @@ impl Control for Mpc {
             fallback: rec.1,
             status: rec.2,
             solve_us: rec.3,
+            path: rec.4,
         });
         ControlOutput { u, status }
     }

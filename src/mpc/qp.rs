@@ -4,7 +4,7 @@
 //! dynamic matrix changed.
 
 use super::{MpcError, MpcSettings};
-use crate::numeric::qp::{Qp, QpSolution, QpStats, Sparse};
+use crate::numeric::qp::{Qp, QpPath, QpSolution, QpStats, Sparse};
 use nalgebra::{DMatrix, DVector};
 
 /// The outcome of one sample's QP.
@@ -19,6 +19,8 @@ pub struct Moves {
     pub status: String,
     pub slack: f64,
     pub solve_us: f64,
+    /// Which path solved the QP (the KKT-verified shortcut or Clarabel).
+    pub path: QpPath,
 }
 
 /// The QP in `dU` for fixed horizons and limits.
@@ -241,6 +243,7 @@ impl MoveQp {
             status: sol.status,
             slack: if self.slack { sol.x[m] } else { 0.0 },
             solve_us: sol.solve_us,
+            path: sol.path,
         })
     }
 }

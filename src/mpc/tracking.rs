@@ -25,9 +25,11 @@ pub enum Formulation {
 
 impl Default for Formulation {
     /// The condensed one: measured faster on the peer's case with [`speed_options`]
-    /// (`mpc/cstr-n30/*` benches on the quiet 2-core machine: 167 us against 205 us a
-    /// closed-loop step; with Clarabel's defaults less iterative refinement, 257 us against
-    /// 265 us).
+    /// (`mpc/cstr-n30/*` benches on the 2-core machine under another build's load: 7.3 us
+    /// against 262 us a closed-loop step, the condensed QP answered by the KKT-verified shortcut
+    /// of [`crate::numeric::qp`] at 995 of 1000 samples, the sparse one, with equality rows,
+    /// always by Clarabel; Clarabel alone: 256 against 276 us in the same session, 167 against
+    /// 205 us on the quiet machine).
     fn default() -> Self {
         Formulation::Condensed
     }
@@ -63,6 +65,7 @@ pub struct TrackingMpc {
     target: DVector<f64>,
     qbuf: Vec<f64>,
     bbuf: Vec<f64>,
+    hint: Vec<usize>,
 }
 
 /// The applied move of one sample.
@@ -139,6 +142,7 @@ impl TrackingMpc {
             target,
             qbuf: q,
             bbuf: bv,
+            hint: Vec::new(),
         })
     }
 
@@ -169,16 +173,23 @@ impl TrackingMpc {
         xs: &DVector<f64>,
         us: f64,
     ) -> Result<TrackingMove, MpcError> {
-        let q = &self.qx * x0 + &self.qxs * xs + &self.qus * us + &self.qup * u_prev;
-        self.qbuf.copy_from_slice(q.as_slice());
         let nn = self.set.horizon;
         let n = self.a.nrows();
+        // q = qx x0 + qxs xs + qus us + qup u_prev, without temporaries
+        for (i, qi) in self.qbuf.iter_mut().enumerate() {
+            let mut v = self.qus[i] * us + self.qup[i] * u_prev;
+            for j in 0..n {
+                v += self.qx[(i, j)] * x0[j] + self.qxs[(i, j)] * xs[j];
+            }
+            *qi = v;
+        }
         // the vector b: [A x0 (sparse); u_max; -u_min; du_max + e1 u_prev; du_max - e1 u_prev]
         let off = match self.form {
             Formulation::Condensed => 0,
             Formulation::Sparse => {
-                let ax = &self.a * x0;
-                self.bbuf[..n].copy_from_slice(ax.as_slice());
+                for i in 0..n {
+                    self.bbuf[i] = (0..n).map(|j| self.a[(i, j)] * x0[j]).sum();
+                }
                 n * nn
             }
         };
@@ -186,11 +197,25 @@ impl TrackingMpc {
         self.bbuf[off + 3 * nn] = self.set.du_max - u_prev;
         self.qp.update_q(&self.qbuf)?;
         self.qp.update_b(&self.bbuf)?;
-        let mut lo = vec![f64::NEG_INFINITY; self.qp.variables()];
-        let mut hi = vec![f64::INFINITY; self.qp.variables()];
-        lo[0] = self.set.u_min.max(u_prev - self.set.du_max);
-        hi[0] = self.set.u_max.min(u_prev + self.set.du_max);
-        self.qp.set_fallback_box(&lo, &hi);
+        // the fallback box: the first input only (the rest unbounded)
+        let lo = self.set.u_min.max(u_prev - self.set.du_max);
+        let hi = self.set.u_max.min(u_prev + self.set.du_max);
+        self.qp.set_fallback_box(&[lo], &[hi]);
+        if self.form == Formulation::Condensed {
+            // the last active set one stage on (rows in blocks of N by stage), the last
+            // stage's rows kept: the shortcut's first working set
+            self.hint.clear();
+            for &r in self.qp.active_set() {
+                let (blk, i) = (r / nn, r % nn);
+                if i > 0 {
+                    self.hint.push(blk * nn + i - 1);
+                }
+                if i + 1 == nn {
+                    self.hint.push(r);
+                }
+            }
+            self.qp.set_active_hint(&self.hint);
+        }
         let sol = self.qp.solve();
         Ok(TrackingMove {
             u: sol.x[0].clamp(self.set.u_min, self.set.u_max),
@@ -211,10 +236,14 @@ impl TrackingMpc {
         xs: &DVector<f64>,
         us: f64,
     ) -> f64 {
-        let e = x - xs;
-        (e.transpose() * &self.set.q * &e)[(0, 0)]
-            + self.set.r * (u - us).powi(2)
-            + self.set.s * (u - u_prev).powi(2)
+        let n = x.len();
+        let mut xq = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                xq += (x[i] - xs[i]) * self.set.q[(i, j)] * (x[j] - xs[j]);
+            }
+        }
+        xq + self.set.r * (u - us).powi(2) + self.set.s * (u - u_prev).powi(2)
     }
 }
 
@@ -372,14 +401,17 @@ pub fn peer_cstr_case(form: Formulation) -> Result<TrackingMpc, MpcError> {
 
 /// Tolerances 1e-6, no iterative refinement and no equilibration (the data are well scaled):
 /// measured about 35 % faster than Clarabel's 1e-8 without refinement on this case (167 against
-/// 257 us a closed-loop step, condensed); the 1000-step cost stays within 1e-4 relative of the
-/// tight solve (tested).
+/// 257 us a closed-loop step, condensed, Clarabel alone); the 1000-step cost stays within 1e-4
+/// relative of the tight solve (tested). The KKT-verified shortcut is on (the default of
+/// [`QpOptions`]): with it only the few samples it cannot certify reach Clarabel, and its
+/// answers are exact, so the closed loop is the tight solve's to 1e-7 relative (tested).
 pub fn speed_options() -> QpOptions {
     QpOptions {
         max_iter: 100,
         tol: 1e-6,
         refine: false,
         equilibrate: false,
+        ..QpOptions::default()
     }
 }
 

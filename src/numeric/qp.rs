@@ -13,6 +13,20 @@
 //!   objective under the equality rows alone (`-P^{-1} q` without them), from the dense KKT
 //!   system, clipped into the box set by [`Qp::set_fallback_box`]. Fallbacks are counted in
 //!   [`QpStats`] with every status seen and the solve times.
+//! * **The KKT-verified shortcut** ([`QpOptions::shortcut`], on by default; only for QPs
+//!   without equality rows and with `P` positive definite): before Clarabel, the solve tries
+//!   (a) the unconstrained minimiser `-P^{-1} q` (Cholesky factor of `P` kept until `P`
+//!   changes), accepted when it satisfies every row; (b) the previous solve's active set (from
+//!   the shortcut, or Clarabel's rows with `z > s`), the equality-constrained QP on it solved by
+//!   the Schur complement `A_W P^{-1} A_W'`, with at most [`QpOptions::shortcut_iterations`]
+//!   primal-dual active-set changes (add the most violated row, else drop the most negative
+//!   multiplier). A candidate is accepted only when the KKT conditions hold to a tolerance
+//!   (every row satisfied within `1e-9 (1 + |b_i|)`, every multiplier `>= -1e-9 (1 + |q|)`,
+//!   stationarity residual checked): it is then the optimum of the convex QP (exact, not an
+//!   approximation; with Clarabel's own tolerance the two agree to that tolerance). Otherwise
+//!   Clarabel solves as before and stays the authority. An accepted shortcut has the status
+//!   `Solved` and `z` its multipliers; [`QpSolution::path`] and the counts in [`QpStats`]
+//!   (`shortcut_unconstrained`, `shortcut_active_set`, `clarabel_calls`) say which path ran.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -142,6 +156,12 @@ pub struct QpOptions {
     pub refine: bool,
     /// Clarabel's Ruiz equilibration of the data (off saves its cost on well-scaled problems).
     pub equilibrate: bool,
+    /// Try the KKT-verified shortcut before Clarabel (see the module doc); off forces Clarabel
+    /// on every solve.
+    pub shortcut: bool,
+    /// Active-set changes the shortcut may make from the previous active set before it gives
+    /// the solve to Clarabel.
+    pub shortcut_iterations: u32,
 }
 
 impl Default for QpOptions {
@@ -151,8 +171,21 @@ impl Default for QpOptions {
             tol: 1e-9,
             refine: true,
             equilibrate: true,
+            shortcut: true,
+            shortcut_iterations: 8,
         }
     }
+}
+
+/// Which path produced a [`QpSolution`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum QpPath {
+    /// The unconstrained minimiser satisfied every row.
+    Unconstrained,
+    /// The equality-constrained QP on a working set passed the KKT check.
+    ActiveSet,
+    /// Clarabel solved it (its solution, or the fallback).
+    Clarabel,
 }
 
 /// The result of one solve.
@@ -166,15 +199,23 @@ pub struct QpSolution {
     /// `x` is the clipped equality-constrained minimiser, not Clarabel's solution.
     pub fallback: bool,
     pub iterations: u32,
-    /// Wall time of the solve (microseconds).
+    /// Wall time of the solve (microseconds), the shortcut's attempt included.
     pub solve_us: f64,
+    pub path: QpPath,
 }
 
 /// Counts over the life of a [`Qp`].
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct QpStats {
+    /// Solves requested (every path).
     pub solves: usize,
     pub fallbacks: usize,
+    /// Solves that reached Clarabel.
+    pub clarabel_calls: usize,
+    /// Solves answered by the unconstrained minimiser (KKT-verified).
+    pub shortcut_unconstrained: usize,
+    /// Solves answered by an active-set candidate (KKT-verified).
+    pub shortcut_active_set: usize,
     pub total_us: f64,
     pub max_us: f64,
     /// Interior-point iterations, summed.
@@ -190,15 +231,487 @@ impl QpStats {
             self.total_us / self.solves as f64
         }
     }
+    /// Solves the shortcut answered.
+    pub fn shortcut_hits(&self) -> usize {
+        self.shortcut_unconstrained + self.shortcut_active_set
+    }
+    /// Count one solve.
+    pub fn record(&mut self, path: QpPath, fallback: bool, us: f64, iterations: u32, status: &str) {
+        self.solves += 1;
+        self.fallbacks += usize::from(fallback);
+        match path {
+            QpPath::Unconstrained => self.shortcut_unconstrained += 1,
+            QpPath::ActiveSet => self.shortcut_active_set += 1,
+            QpPath::Clarabel => self.clarabel_calls += 1,
+        }
+        self.total_us += us;
+        self.max_us = self.max_us.max(us);
+        self.iterations += iterations as usize;
+        if let Some(v) = self.statuses.get_mut(status) {
+            *v += 1;
+        } else {
+            self.statuses.insert(status.to_string(), 1);
+        }
+    }
     /// Add another's counts (several QPs reported as one).
     pub fn absorb(&mut self, o: &QpStats) {
         self.solves += o.solves;
         self.fallbacks += o.fallbacks;
+        self.clarabel_calls += o.clarabel_calls;
+        self.shortcut_unconstrained += o.shortcut_unconstrained;
+        self.shortcut_active_set += o.shortcut_active_set;
         self.total_us += o.total_us;
         self.max_us = self.max_us.max(o.max_us);
         self.iterations += o.iterations;
         for (k, v) in &o.statuses {
             *self.statuses.entry(k.clone()).or_insert(0) += v;
+        }
+    }
+}
+
+/// Relative feasibility, multiplier and stationarity tolerance of the shortcut.
+const KKT_TOL: f64 = 1e-9;
+
+/// `L` (row-major, lower) with `L L' = a` in place; `false` when `a` is not (numerically)
+/// positive definite.
+fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
+    let big = (0..n).map(|i| a[i * n + i].abs()).fold(0.0, f64::max);
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        // NaN fails too
+        if d.partial_cmp(&(1e-13 * big)) != Some(std::cmp::Ordering::Greater) || !d.is_finite() {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s / d;
+        }
+        for i in 0..j {
+            a[i * n + j] = 0.0;
+        }
+    }
+    true
+}
+
+/// `L y = b` in place, `b[..start]` zero on entry.
+fn forward(l: &[f64], n: usize, b: &mut [f64], start: usize) {
+    for i in start..n {
+        let row = &l[i * n..i * n + i];
+        let mut s = b[i];
+        for k in start..i {
+            s -= row[k] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
+/// `L' x = b` in place.
+fn backward(l: &[f64], n: usize, b: &mut [f64]) {
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= l[k * n + i] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
+/// The dense data and work space of the KKT-verified shortcut (module doc).
+struct Shortcut {
+    n: usize,
+    m: usize,
+    /// `P` in full, row-major.
+    h: Vec<f64>,
+    /// Its Cholesky factor (row-major lower), valid when `factored`.
+    l: Vec<f64>,
+    factored: bool,
+    /// The rows of `A` (CSR, columns ascending) and the CSR position of every CSC entry.
+    rptr: Vec<usize>,
+    rcol: Vec<usize>,
+    rval: Vec<f64>,
+    pos: Vec<usize>,
+    max_changes: u32,
+    /// The active set of the last solve (row indices).
+    active: Vec<usize>,
+    /// A working set to try first at the next solve ([`Qp::set_active_hint`]).
+    hint: Vec<usize>,
+    xu: Vec<f64>,
+    x: Vec<f64>,
+    ax: Vec<f64>,
+    w: Vec<usize>,
+    in_w: Vec<bool>,
+    /// `V = L^{-1} A_W'`, column `i` at `v[i n..(i + 1) n]`.
+    v: Vec<f64>,
+    mm: Vec<f64>,
+    lam: Vec<f64>,
+    y: Vec<f64>,
+}
+
+impl Shortcut {
+    fn new(p: &Sparse, a: &Sparse, max_changes: u32) -> Shortcut {
+        let (n, m) = (p.cols, a.rows);
+        // CSR of A
+        let mut count = vec![0usize; m + 1];
+        for &r in &a.rowval {
+            count[r + 1] += 1;
+        }
+        for i in 0..m {
+            count[i + 1] += count[i];
+        }
+        let rptr = count.clone();
+        let mut next = count;
+        let nnz = a.rowval.len();
+        let (mut rcol, mut pos) = (vec![0usize; nnz], vec![0usize; nnz]);
+        for j in 0..a.cols {
+            for (k, &r) in a
+                .rowval
+                .iter()
+                .enumerate()
+                .take(a.colptr[j + 1])
+                .skip(a.colptr[j])
+            {
+                rcol[next[r]] = j;
+                pos[k] = next[r];
+                next[r] += 1;
+            }
+        }
+        let mut sc = Shortcut {
+            n,
+            m,
+            h: vec![0.0; n * n],
+            l: vec![0.0; n * n],
+            factored: false,
+            rptr,
+            rcol,
+            rval: vec![0.0; nnz],
+            pos,
+            max_changes,
+            active: Vec::new(),
+            hint: Vec::new(),
+            xu: vec![0.0; n],
+            x: vec![0.0; n],
+            ax: vec![0.0; m],
+            w: Vec::with_capacity(n),
+            in_w: vec![false; m],
+            v: vec![0.0; n * n],
+            mm: vec![0.0; n * n],
+            lam: vec![0.0; n],
+            y: vec![0.0; n],
+        };
+        sc.set_p(p);
+        sc.set_a(&a.nzval);
+        sc
+    }
+
+    fn set_p(&mut self, p: &Sparse) {
+        let n = self.n;
+        self.h.iter_mut().for_each(|v| *v = 0.0);
+        for j in 0..p.cols {
+            for k in p.colptr[j]..p.colptr[j + 1] {
+                let i = p.rowval[k];
+                if i <= j {
+                    self.h[i * n + j] = p.nzval[k];
+                    self.h[j * n + i] = p.nzval[k];
+                }
+            }
+        }
+        self.l.copy_from_slice(&self.h);
+        // the active set is kept: still a good first guess, and every candidate is verified
+        self.factored = cholesky_in_place(&mut self.l, n);
+    }
+
+    fn set_a(&mut self, nzval: &[f64]) {
+        for (k, &v) in nzval.iter().enumerate() {
+            self.rval[self.pos[k]] = v;
+        }
+    }
+
+    fn row_dot(&self, r: usize, x: &[f64]) -> f64 {
+        (self.rptr[r]..self.rptr[r + 1])
+            .map(|k| self.rval[k] * x[self.rcol[k]])
+            .sum()
+    }
+
+    /// The most violated row at `self.ax` (not in the working set), if any beyond tolerance.
+    fn most_violated(&self, b: &[f64]) -> Option<usize> {
+        let mut best = None;
+        let mut worst = 0.0;
+        for (i, &bi) in b.iter().enumerate().take(self.m) {
+            let v = self.ax[i] - bi;
+            if v > KKT_TOL * (1.0 + bi.abs()) && !self.in_w[i] && v > worst {
+                worst = v;
+                best = Some(i);
+            }
+        }
+        best
+    }
+
+    /// Any row (working set included) violated beyond tolerance at `self.ax`.
+    fn any_violated(&self, b: &[f64]) -> bool {
+        (0..self.m).any(|i| self.ax[i] - b[i] > KKT_TOL * (1.0 + b[i].abs()))
+    }
+
+    fn compute_ax(&mut self, use_x: bool) {
+        for i in 0..self.m {
+            let x = if use_x { &self.x } else { &self.xu };
+            self.ax[i] = self.row_dot(i, x);
+        }
+    }
+
+    /// Column `i` of `V` for row `r`.
+    fn fill_v(&mut self, i: usize, r: usize) {
+        let n = self.n;
+        let col = &mut self.v[i * n..(i + 1) * n];
+        col.iter_mut().for_each(|v| *v = 0.0);
+        let start = self.rcol[self.rptr[r]..self.rptr[r + 1]]
+            .iter()
+            .copied()
+            .min()
+            .unwrap_or(n);
+        for k in self.rptr[r]..self.rptr[r + 1] {
+            col[self.rcol[k]] += self.rval[k];
+        }
+        forward(&self.l, n, col, start);
+    }
+
+    /// Row `i` of the Cholesky factor of `M = V'V` (stride `n` in `mm`) from rows `..i`;
+    /// `false` when column `i` of `V` depends on the columns before it.
+    fn factor_row(&mut self, i: usize) -> bool {
+        let n = self.n;
+        let vi = &self.v[i * n..(i + 1) * n];
+        let mut d: f64 = vi.iter().map(|a| a * a).sum();
+        let norm = d;
+        for j in 0..i {
+            let vj = &self.v[j * n..(j + 1) * n];
+            let mut s: f64 = vi.iter().zip(vj).map(|(a, b)| a * b).sum();
+            for k in 0..j {
+                s -= self.mm[i * n + k] * self.mm[j * n + k];
+            }
+            let lij = s / self.mm[j * n + j];
+            self.mm[i * n + j] = lij;
+            d -= lij * lij;
+        }
+        if d.partial_cmp(&(1e-10 * norm)) != Some(std::cmp::Ordering::Greater) || !d.is_finite() {
+            return false;
+        }
+        self.mm[i * n + i] = d.sqrt();
+        true
+    }
+
+    /// Add row `r` to the working set unless it depends on the rows there (`false`).
+    fn add(&mut self, r: usize) -> bool {
+        let i = self.w.len();
+        if i >= self.n {
+            return false;
+        }
+        self.fill_v(i, r);
+        if !self.factor_row(i) {
+            return false;
+        }
+        self.w.push(r);
+        self.in_w[r] = true;
+        true
+    }
+
+    fn drop_at(&mut self, i: usize) {
+        let n = self.n;
+        self.in_w[self.w[i]] = false;
+        self.w.remove(i);
+        let k = self.w.len();
+        self.v.copy_within((i + 1) * n..(k + 1) * n, i * n);
+        for j in i..k {
+            // the columns after `i` keep their independence from the ones before them
+            let ok = self.factor_row(j);
+            debug_assert!(ok);
+        }
+    }
+
+    fn clear_working_set(&mut self) {
+        for &r in &self.w {
+            self.in_w[r] = false;
+        }
+        self.w.clear();
+    }
+
+    /// The equality-constrained QP on the working set: `self.x`, `self.lam`.
+    fn eqp(&mut self, b: &[f64]) -> bool {
+        let (n, k) = (self.n, self.w.len());
+        for i in 0..k {
+            self.lam[i] = self.row_dot(self.w[i], &self.xu) - b[self.w[i]];
+        }
+        // M lam = A_W xu - b_W with M = L_M L_M'
+        for i in 0..k {
+            let mut s = self.lam[i];
+            for j in 0..i {
+                s -= self.mm[i * n + j] * self.lam[j];
+            }
+            self.lam[i] = s / self.mm[i * n + i];
+        }
+        for i in (0..k).rev() {
+            let mut s = self.lam[i];
+            for j in i + 1..k {
+                s -= self.mm[j * n + i] * self.lam[j];
+            }
+            self.lam[i] = s / self.mm[i * n + i];
+        }
+        self.y.iter_mut().for_each(|v| *v = 0.0);
+        for i in 0..k {
+            let li = self.lam[i];
+            for (y, v) in self.y.iter_mut().zip(&self.v[i * n..(i + 1) * n]) {
+                *y += li * v;
+            }
+        }
+        backward(&self.l, n, &mut self.y);
+        for j in 0..n {
+            self.x[j] = self.xu[j] - self.y[j];
+        }
+        self.lam[..k].iter().all(|v| v.is_finite()) && self.x.iter().all(|v| v.is_finite())
+    }
+
+    /// `|P x + q + A_W' lam|_inf` within tolerance.
+    fn stationary(&self, q: &[f64]) -> bool {
+        let n = self.n;
+        let mut r: Vec<f64> = q.to_vec();
+        let mut scale: f64 = q.iter().fold(0.0, |a, v| a.max(v.abs()));
+        for (i, ri) in r.iter_mut().enumerate() {
+            let hx: f64 = self.h[i * n..(i + 1) * n]
+                .iter()
+                .zip(&self.x)
+                .map(|(a, b)| a * b)
+                .sum();
+            scale = scale.max(hx.abs());
+            *ri += hx;
+        }
+        for (i, &row) in self.w.iter().enumerate() {
+            for k in self.rptr[row]..self.rptr[row + 1] {
+                r[self.rcol[k]] += self.lam[i] * self.rval[k];
+            }
+        }
+        r.iter().all(|v| v.abs() <= KKT_TOL * (1.0 + scale))
+    }
+
+    /// A KKT-certified solution `(path, x, z)`, or `None` (Clarabel's turn).
+    fn try_solve(&mut self, q: &[f64], b: &[f64]) -> Option<(QpPath, Vec<f64>, Vec<f64>)> {
+        let hint = std::mem::take(&mut self.hint);
+        if !self.factored {
+            return None;
+        }
+        let n = self.n;
+        for (x, &qj) in self.xu.iter_mut().zip(q) {
+            *x = -qj;
+        }
+        forward(&self.l, n, &mut self.xu, 0);
+        backward(&self.l, n, &mut self.xu);
+        if !self.xu.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        self.compute_ax(false);
+        self.clear_working_set();
+        let Some(first) = self.most_violated(b) else {
+            self.active.clear();
+            return Some((QpPath::Unconstrained, self.xu.clone(), vec![0.0; self.m]));
+        };
+        let prev = std::mem::take(&mut self.active);
+        let dtol = KKT_TOL * (1.0 + q.iter().fold(0.0, |a: f64, v| a.max(v.abs())));
+        let mut budget = self.max_changes;
+        let mut tried_empty = false;
+        for cand in [&hint, &prev] {
+            if std::ptr::eq(cand, &prev) && !hint.is_empty() && hint == prev {
+                continue;
+            }
+            if cand.is_empty() {
+                if tried_empty {
+                    continue;
+                }
+                tried_empty = true;
+            }
+            self.clear_working_set();
+            for &r in cand.iter() {
+                if r < self.m && !self.in_w[r] {
+                    // a row dependent on the ones already there is left out (degenerate)
+                    self.add(r);
+                }
+            }
+            if self.w.is_empty() {
+                self.add(first);
+            }
+            if let Some(out) = self.iterate(q, b, dtol, &mut budget) {
+                return Some(out);
+            }
+        }
+        self.clear_working_set();
+        None
+    }
+
+    /// Active-set changes from the current working set until the KKT conditions hold (the
+    /// solution) or the budget is spent (`None`).
+    fn iterate(
+        &mut self,
+        q: &[f64],
+        b: &[f64],
+        dtol: f64,
+        budget: &mut u32,
+    ) -> Option<(QpPath, Vec<f64>, Vec<f64>)> {
+        loop {
+            if !self.eqp(b) {
+                return None;
+            }
+            self.compute_ax(true);
+            let add = self.most_violated(b);
+            let k = self.w.len();
+            let (mut at, mut low) = (usize::MAX, -dtol);
+            for i in 0..k {
+                if self.lam[i] < low {
+                    low = self.lam[i];
+                    at = i;
+                }
+            }
+            if add.is_none() && at == usize::MAX {
+                if self.any_violated(b) || !self.stationary(q) {
+                    return None;
+                }
+                let mut z = vec![0.0; self.m];
+                for i in 0..k {
+                    z[self.w[i]] = self.lam[i];
+                }
+                self.active.clear();
+                self.active.extend_from_slice(&self.w);
+                return Some((QpPath::ActiveSet, self.x.clone(), z));
+            }
+            if *budget == 0 {
+                return None;
+            }
+            *budget -= 1;
+            match add {
+                Some(r) => {
+                    if !self.add(r) {
+                        // violated but dependent on the working set: one of those must go
+                        if at == usize::MAX {
+                            return None;
+                        }
+                        self.drop_at(at);
+                    }
+                }
+                None => self.drop_at(at),
+            }
+        }
+    }
+
+    /// Clarabel's active set: the rows whose dual exceeds their slack.
+    fn learn(&mut self, z: &[f64], s: &[f64]) {
+        self.active.clear();
+        for i in 0..self.m.min(z.len()).min(s.len()) {
+            if z[i] > s[i] {
+                self.active.push(i);
+            }
         }
     }
 }
@@ -214,6 +727,7 @@ pub struct Qp {
     lo: Vec<f64>,
     hi: Vec<f64>,
     stats: QpStats,
+    shortcut: Option<Shortcut>,
 }
 
 fn check(what: &'static str, v: &[f64], n: usize) -> Result<(), QpError> {
@@ -285,7 +799,10 @@ impl Qp {
             .map_err(|e| QpError::Setup(e.to_string()))?;
         let solver = DefaultSolver::new(&p_upper.to_csc(), &q, &a.to_csc(), &b, &cones, settings)
             .map_err(|e| QpError::Setup(e.to_string()))?;
+        let shortcut = (opts.shortcut && n_eq == 0 && n > 0)
+            .then(|| Shortcut::new(&p_upper, &a, opts.shortcut_iterations));
         Ok(Qp {
+            shortcut,
             solver,
             p: p_upper,
             a,
@@ -319,6 +836,9 @@ impl Qp {
     pub fn update_p(&mut self, values: &[f64]) -> Result<(), QpError> {
         check("P", values, self.p.nzval.len())?;
         self.p.nzval.copy_from_slice(values);
+        if let Some(sc) = self.shortcut.as_mut() {
+            sc.set_p(&self.p);
+        }
         self.solver
             .update_P(&self.p.nzval)
             .map_err(|e| QpError::Setup(e.to_string()))
@@ -327,6 +847,9 @@ impl Qp {
     pub fn update_a(&mut self, values: &[f64]) -> Result<(), QpError> {
         check("A", values, self.a.nzval.len())?;
         self.a.nzval.copy_from_slice(values);
+        if let Some(sc) = self.shortcut.as_mut() {
+            sc.set_a(&self.a.nzval);
+        }
         self.solver
             .update_A(&self.a.nzval)
             .map_err(|e| QpError::Setup(e.to_string()))
@@ -349,11 +872,39 @@ impl Qp {
     pub fn stats(&self) -> &QpStats {
         &self.stats
     }
+    /// The rows active at the last solve (the shortcut's working set, or Clarabel's rows with
+    /// dual above slack); empty without the shortcut.
+    pub fn active_set(&self) -> &[usize] {
+        self.shortcut.as_ref().map_or(&[], |s| &s.active)
+    }
+    /// A working set for the shortcut to try first at the next solve (e.g. the last active set
+    /// shifted one stage along a horizon), before the last active set itself.
+    pub fn set_active_hint(&mut self, rows: &[usize]) {
+        if let Some(sc) = self.shortcut.as_mut() {
+            sc.hint.clear();
+            sc.hint.extend_from_slice(rows);
+        }
+    }
 
     /// Solve with the current data (never fails: a status other than solved gives the
-    /// fallback).
+    /// fallback). The shortcut first, when on (module doc).
     pub fn solve(&mut self) -> QpSolution {
         let t0 = Instant::now();
+        if let Some(sc) = self.shortcut.as_mut() {
+            if let Some((path, x, z)) = sc.try_solve(&self.q, &self.b) {
+                let us = t0.elapsed().as_secs_f64() * 1e6;
+                self.stats.record(path, false, us, 0, "Solved");
+                return QpSolution {
+                    x,
+                    z,
+                    status: "Solved".to_string(),
+                    fallback: false,
+                    iterations: 0,
+                    solve_us: us,
+                    path,
+                };
+            }
+        }
         self.solver.solve();
         let us = t0.elapsed().as_secs_f64() * 1e6;
         let sol = &self.solver.solution;
@@ -363,6 +914,9 @@ impl Qp {
             SolverStatus::Solved | SolverStatus::AlmostSolved
         ) && sol.x.iter().all(|v| v.is_finite());
         let out = if ok {
+            if let Some(sc) = self.shortcut.as_mut() {
+                sc.learn(&sol.z, &sol.s);
+            }
             QpSolution {
                 x: sol.x.clone(),
                 z: sol.z.clone(),
@@ -370,8 +924,12 @@ impl Qp {
                 fallback: false,
                 iterations: sol.iterations,
                 solve_us: us,
+                path: QpPath::Clarabel,
             }
         } else {
+            if let Some(sc) = self.shortcut.as_mut() {
+                sc.active.clear();
+            }
             QpSolution {
                 x: self.fallback(),
                 z: vec![0.0; self.b.len()],
@@ -379,15 +937,16 @@ impl Qp {
                 fallback: true,
                 iterations: sol.iterations,
                 solve_us: us,
+                path: QpPath::Clarabel,
             }
         };
-        let s = &mut self.stats;
-        s.solves += 1;
-        s.fallbacks += usize::from(out.fallback);
-        s.total_us += us;
-        s.max_us = s.max_us.max(us);
-        s.iterations += out.iterations as usize;
-        *s.statuses.entry(out.status.clone()).or_insert(0) += 1;
+        self.stats.record(
+            QpPath::Clarabel,
+            out.fallback,
+            us,
+            out.iterations,
+            &out.status,
+        );
         out
     }
 
@@ -459,6 +1018,9 @@ mod tests {
             tol,
             refine: true,
             equilibrate: true,
+            // the tests of Clarabel's statuses need Clarabel
+            shortcut: false,
+            ..QpOptions::default()
         };
         Qp::new(Sparse::dense_upper(h), g.to_vec(), a, b, 0, &opts).unwrap()
     }

@@ -9,6 +9,7 @@ mod engine;
 mod ident_reference;
 mod ident_validation;
 mod mpc;
+mod mpc_shortcut;
 mod nlcontrol;
 mod properties;
 mod scenario;

@@ -270,6 +270,7 @@ fn peer_cstr_case_closed_loop_cost_in_both_formulations() {
         tol: 1e-10,
         refine: true,
         equilibrate: true,
+        ..Default::default()
     };
     let cases = [
         (
