@@ -10,6 +10,7 @@ mod ident_reference;
 mod ident_unstable;
 mod ident_validation;
 mod mpc;
+mod mpc_shortcut;
 mod nlcontrol;
 mod process_experiment;
 mod properties;
