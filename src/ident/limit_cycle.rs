@@ -159,12 +159,26 @@ pub fn atv_fopdt(k: f64, rf: &RelayFigures) -> Option<Plant> {
     Plant::fopdt(k, tau, theta).ok()
 }
 
+/// `y/u` at the end of a record that settled to a static point (its last tenth flat within 1 %
+/// of the final output), e.g. the square element on a type I plant: its `G(0)`.
+pub fn static_point(u: &[f64], y: &[f64]) -> Option<f64> {
+    let n = y.len();
+    if n < 10 || u.len() != n {
+        return None;
+    }
+    let last = &y[n - n / 10..];
+    let spread = last.iter().fold(f64::NEG_INFINITY, |a, &v| a.max(v))
+        - last.iter().fold(f64::INFINITY, |a, &v| a.min(v));
+    let (uf, yf) = (u[n - 1], y[n - 1]);
+    (yf != 0.0 && uf != 0.0 && spread <= 1e-2 * yf.abs()).then(|| yf / uf)
+}
+
 /// The figures of a record whose input is not a relay (the square element, METHODS 11.2): the
 /// period from the upward crossings of the output's mean over the last periods, the amplitude,
 /// the static gain `mean y / mean u` over whole periods, and as `ultimate_gain` the square
 /// element's describing-function gain `8 kq a / (3 pi)` at the cycle (the minimum-point
 /// estimate; NaN when the record does not state kq). A record that settles to a static point (a
-/// type I plant) has no period: the error gives `u/y = G(0)`.
+/// type I plant) has no period: the error gives `y/u = G(0)`.
 pub fn oscillation_figures(x: &Experiment) -> Result<RelayFigures, IdentError> {
     let n = x.y.len();
     let half = n / 2;
@@ -181,20 +195,13 @@ pub fn oscillation_figures(x: &Experiment) -> Result<RelayFigures, IdentError> {
         .map(|i| x.t[i - 1] + (x.t[i] - x.t[i - 1]) * (m - x.y[i - 1]) / (x.y[i] - x.y[i - 1]))
         .collect();
     if ymax - ymin <= 1e-6 * scale.max(1e-300) || ups.len() < 3 {
-        let (u, y) = (x.u[n - 1], x.y[n - 1]);
-        // settled: the last tenth of the record is flat within 1 %
-        let last = &x.y[n - n / 10..];
-        let spread = last.iter().fold(f64::NEG_INFINITY, |a, &v| a.max(v))
-            - last.iter().fold(f64::INFINITY, |a, &v| a.min(v));
         return Err(IdentError::Data(format!(
             "the output does not oscillate in the second half of the record{}: identification needs a limit cycle",
-            if y != 0.0 && spread <= 1e-2 * y.abs() {
-                format!(
-                    " (it settled to a static point, u/y = {:.6}: a type I plant's G(0), METHODS 11.2)",
-                    u / y
-                )
-            } else {
-                String::new()
+            match static_point(&x.u, &x.y) {
+                Some(g) => format!(
+                    " (it settled to a static point, y/u = {g:.6}: a type I plant's G(0), METHODS 11.2)"
+                ),
+                None => String::new(),
             }
         )));
     }

@@ -169,14 +169,89 @@ fn intro(p: &ScenarioProblem) -> String {
     )
 }
 
+const DERIVATION_HEADER: [&str; 11] = [
+    "controller",
+    "relay (dev.)",
+    "period",
+    "DC ratio",
+    "square element",
+    "identified model",
+    "linearisation",
+    "predicted period error",
+    "designed PID",
+    "GM lo / hi",
+    "J (design)",
+];
+
+/// The identified controllers: experiment, model against the exact linearisation, design.
+fn derivation_cells(results: &[ScenarioResult]) -> Vec<[String; 11]> {
+    results
+        .iter()
+        .filter_map(|r| {
+            let d = r.derivation.as_ref()?;
+            Some([
+                r.label.clone(),
+                format!(
+                    "{} / {} at y = {}",
+                    sig4(Some(d.relay_high)),
+                    sig4(Some(d.relay_low)),
+                    sig4(Some(d.y_e))
+                ),
+                sig4(Some(d.relay_period)),
+                sig4(d.dc_ratio),
+                match (d.square_kq, d.square_dc_gain, d.square_frequency) {
+                    (None, ..) => String::new(),
+                    (Some(k), Some(g), _) => {
+                        format!("kq = {}: static, y/u = {}", sig4(Some(k)), sig4(Some(g)))
+                    }
+                    (Some(k), None, Some(w)) => {
+                        format!("kq = {}: cycle at w = {}", sig4(Some(k)), sig4(Some(w)))
+                    }
+                    (Some(k), None, None) => {
+                        format!("kq = {}: neither static nor a cycle", sig4(Some(k)))
+                    }
+                },
+                d.identified.clone(),
+                d.linearisation.clone(),
+                d.predicted_period_error
+                    .map_or(String::new(), |e| format!("{:.2e}", e)),
+                d.controller_spec.clone(),
+                format!(
+                    "{} / {}",
+                    sig4(d.gain_margin_lower),
+                    sig4(d.gain_margin_upper)
+                ),
+                sig4(d.design_objective),
+            ])
+        })
+        .collect()
+}
+
+fn derivation_md(results: &[ScenarioResult]) -> String {
+    let rows = derivation_cells(results);
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut s = format!(
+        "\n\n## Identified controllers\n\nA biased relay on the process at the design point (deviation levels; the square element's static point y/u gives a second G(0)), the model identified from the record against the exact linearisation there, the period the model predicts under the same relay, and the weighted-ISE PID with the maximum-gain-margin Kc designed on the model (METHODS 13).\n\n| {} |\n|{}\n",
+        DERIVATION_HEADER.join(" | "),
+        "---|".repeat(DERIVATION_HEADER.len())
+    );
+    for r in rows {
+        s += &format!("| {} |\n", r.map(|c| c.replace('|', "\\|")).join(" | "));
+    }
+    s
+}
+
 /// `summary.md`.
 pub fn summary_md(p: &ScenarioProblem, results: &[ScenarioResult]) -> String {
     format!(
-        "# {}\n\n{}\n\n{}\n\n{}",
+        "# {}\n\n{}\n\n{}\n\n{}{}",
         p.name,
         p.description,
         intro(p),
-        table_md(results)
+        table_md(results),
+        derivation_md(results)
     )
 }
 
@@ -195,6 +270,26 @@ fn index_html(p: &ScenarioProblem, results: &[ScenarioResult], charts: &[String]
         rows += &format!("<tr{cls}>{tds}</tr>\n");
     }
     let head: String = HEADER.iter().map(|h| format!("<th>{h}</th>")).collect();
+    let deriv = derivation_cells(results);
+    let deriv = if deriv.is_empty() {
+        String::new()
+    } else {
+        let h: String = DERIVATION_HEADER
+            .iter()
+            .map(|h| format!("<th>{h}</th>"))
+            .collect();
+        let rows: String = deriv
+            .iter()
+            .map(|r| {
+                let tds: String = r
+                    .iter()
+                    .map(|c| format!("<td>{}</td>", html_escape(c)))
+                    .collect();
+                format!("<tr>{tds}</tr>\n")
+            })
+            .collect();
+        format!("<h2>Identified controllers</h2><p>A biased relay on the process at the design point, the model identified from the record against the exact linearisation, and the weighted-ISE PID with the maximum-gain-margin Kc designed on the model (METHODS 13).</p><table><tr>{h}</tr>\n{rows}</table>\n")
+    };
     let imgs: String = charts
         .iter()
         .map(|c| format!("<figure><img src=\"charts/{c}.svg\" alt=\"{c}\"><figcaption>{c}</figcaption></figure>\n"))
@@ -205,7 +300,7 @@ fn index_html(p: &ScenarioProblem, results: &[ScenarioResult], charts: &[String]
          td,th{{border:1px solid #ccc;padding:3px 6px;font-size:13px;vertical-align:top}}\
          td:last-child{{min-width:28em}}tr.failed{{background:#fde2e2}}\
          img{{max-width:900px}}</style></head><body><h1>{name}</h1><p>{desc}</p><p>{intro}</p>\
-         <table><tr>{head}</tr>\n{rows}</table>\n{imgs}</body></html>\n",
+         <table><tr>{head}</tr>\n{rows}</table>\n{deriv}{imgs}</body></html>\n",
         name = html_escape(&p.name),
         desc = html_escape(&p.description),
         intro = html_escape(&intro(p)),
@@ -271,10 +366,97 @@ pub fn write_scenario_report(
             )?;
             charts.push(stem.to_string());
         }
+        identification_charts(&cdir, p, results, &mut charts)?;
     }
     write_atomic(
         &dir.join("index.html"),
         index_html(p, results, &charts).as_bytes(),
     )?;
+    Ok(())
+}
+
+/// The relay records behind identified controllers, and the identified models' Nyquist curves
+/// against the exact linearisation.
+fn identification_charts(
+    cdir: &Path,
+    p: &ScenarioProblem,
+    results: &[ScenarioResult],
+    charts: &mut Vec<String>,
+) -> Result<(), ReportError> {
+    let derived: Vec<(&str, &crate::studio::scenario::Derivation)> = results
+        .iter()
+        .filter_map(|r| Some((r.label.as_str(), r.derivation.as_ref()?)))
+        .collect();
+    if derived.is_empty() {
+        return Ok(());
+    }
+    let records: Vec<(String, Vec<(f64, f64)>)> = derived
+        .iter()
+        .filter_map(|(l, d)| {
+            let r = d.record.as_ref()?;
+            Some((
+                format!("y - y_e, {l}"),
+                r.t.iter().copied().zip(r.y.iter().copied()).collect(),
+            ))
+        })
+        .chain(derived.iter().filter_map(|(l, d)| {
+            let r = d.square_record.as_ref()?;
+            Some((
+                format!("y - y_e, square element, {l}"),
+                r.t.iter().copied().zip(r.y.iter().copied()).collect(),
+            ))
+        }))
+        .collect();
+    let title = format!(
+        "{}: relay and square-element experiments on the process",
+        p.name
+    );
+    chart(
+        &cdir.join("identification-record"),
+        &LineChart {
+            title: &title,
+            x_label: "t",
+            y_label: "y - y_e",
+            series: records,
+            ..Default::default()
+        },
+    )?;
+    charts.push("identification-record".into());
+    let ws: Vec<f64> = (0..=400)
+        .map(|i| 10f64.powf(-2.0 + 3.5 * i as f64 / 400.0))
+        .collect();
+    let curve = |g: &crate::model::Plant| -> Vec<(f64, f64)> {
+        ws.iter()
+            .map(|&w| {
+                let z = g.eval(num_complex::Complex64::new(0.0, w));
+                (z.re, z.im)
+            })
+            .collect()
+    };
+    let mut series = Vec::new();
+    if let Some((_, lin)) = derived[0].1.models.as_ref() {
+        series.push(("exact linearisation".to_string(), curve(lin)));
+    }
+    for (l, d) in &derived {
+        if let Some((g, _)) = d.models.as_ref() {
+            series.push((format!("identified, {l}"), curve(g)));
+        }
+    }
+    let title = format!(
+        "{}: Nyquist, identified against linearised (w = 0.01..30)",
+        p.name
+    );
+    chart(
+        &cdir.join("identification-nyquist"),
+        &LineChart {
+            title: &title,
+            x_label: "Re G(jw)",
+            y_label: "Im G(jw)",
+            series,
+            square: true,
+            ..Default::default()
+        },
+    )?;
+    charts.push("identification-nyquist".into());
     Ok(())
 }

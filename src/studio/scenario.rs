@@ -120,6 +120,21 @@ pub enum ControllerEntry {
     },
     /// The nonlinear IMC of METHODS 18.2.
     NonlinearImc { lambda: f64 },
+    /// The chain of METHODS 13.3 on the process itself: a biased relay of amplitude `h` (bias
+    /// `bias`, default 0.2 h) at the equilibrium at `design_at` for `duration`, sampled at 0.01
+    /// (RK4 at 1e-3); the `(n, m)` model identified from the record; the weighted-ISE PID with
+    /// the maximum-gain-margin criterion (METHODS 13.1) designed on it.
+    IdentifiedWisePid {
+        h: f64,
+        bias: Option<f64>,
+        duration: f64,
+        n: usize,
+        m: usize,
+        /// Also a square-element test (METHODS 11.2) with this `kq` (umax = 10 h): its static
+        /// point's `y/u` is a second estimate of `G(0)` for type I, its cycle the minimum point
+        /// for types II and III.
+        kq: Option<f64>,
+    },
     /// Receding-horizon MPC on the process's local model (METHODS 19.2), linearised once at the
     /// start or every sample; `qdmc` adds the nonlinear free response (METHODS 19.3). `ts`
     /// overrides the task's sample period.
@@ -304,6 +319,7 @@ pub fn parse_entry(spec: &str) -> Result<ControllerEntry, String> {
         }
         "mpc" => return parse_mpc(spec, false, body),
         "qdmc" => return parse_mpc(spec, true, body),
+        "identified-wise-pid" => return parse_identified(spec, body),
         "local-imc" | "nonlinear-imc" => &["lambda", "structure"],
         "nonlinear-pid" => &["lambda", "structure", "scheduling", "tau"],
         _ => {
@@ -351,6 +367,51 @@ pub fn parse_entry(spec: &str) -> Result<ControllerEntry, String> {
     })
 }
 
+/// `identified-wise-pid:h=..[,bias=..][,duration=60][,n=2][,m=1][,kq=..]`.
+fn parse_identified(spec: &str, body: &str) -> Result<ControllerEntry, String> {
+    let (mut h, mut bias, mut duration, mut n, mut m) = (None, None, 60.0, 2usize, 1usize);
+    let mut kq = None;
+    for (k, v) in kv(spec, body)? {
+        let x = num_of(spec, &k, &v)?;
+        match k.as_str() {
+            "h" => h = Some(x),
+            "bias" => bias = Some(x),
+            "kq" if x > 0.0 => kq = Some(x),
+            "kq" => return Err(format!("controller '{spec}': kq = {v} must be > 0")),
+            "duration" => duration = x,
+            "n" | "m" => {
+                if !(x >= 0.0 && x.fract() == 0.0 && x <= 3.0) {
+                    return Err(format!("controller '{spec}': {k} = {v} must be 0..3"));
+                }
+                if k == "n" {
+                    n = x as usize;
+                } else {
+                    m = x as usize;
+                }
+            }
+            _ => {
+                return Err(format!(
+                    "controller '{spec}': key '{k}' does not belong to identified-wise-pid (allowed: h, bias, duration, n, m, kq)"
+                ))
+            }
+        }
+    }
+    let h = h.ok_or_else(|| format!("controller '{spec}': needs h=... (the relay amplitude)"))?;
+    if !(h > 0.0) || !(duration > 0.0) || n == 0 || m >= n {
+        return Err(format!(
+            "controller '{spec}': needs h > 0, duration > 0 and 0 <= m < n <= 3"
+        ));
+    }
+    Ok(ControllerEntry::IdentifiedWisePid {
+        h,
+        bias,
+        duration,
+        n,
+        m,
+        kq,
+    })
+}
+
 /// `"t:v,t:v,..."`: the first value is the start.
 pub fn parse_setpoints(s: &str) -> Result<Schedule, String> {
     let mut steps = Vec::new();
@@ -388,6 +449,23 @@ pub fn parse_setpoints(s: &str) -> Result<Schedule, String> {
 
 /// `"step:t=..,size=.."`.
 pub fn parse_load(s: &str) -> Result<Schedule, String> {
+    // several steps, `;`-separated, add up
+    if s.contains(';') {
+        let mut out = Schedule::constant(0.0);
+        let mut level = 0.0;
+        let mut last = f64::NEG_INFINITY;
+        for part in s.split(';').map(str::trim).filter(|p| !p.is_empty()) {
+            let one = parse_load(part)?;
+            let (t, size) = one.steps[0];
+            if t <= last {
+                return Err(format!("load '{s}': the steps must be in increasing time"));
+            }
+            last = t;
+            level += size;
+            out.steps.push((t, level));
+        }
+        return Ok(out);
+    }
     let body = s
         .strip_prefix("step:")
         .ok_or_else(|| format!("load '{s}': expected step:t=T,size=S"))?;
@@ -415,15 +493,41 @@ fn resolve_process(raw: &RawProcess, dir: &Path) -> Result<(String, Arc<dyn Proc
     let params: Vec<(String, f64)> = raw.params.clone().unwrap_or_default().into_iter().collect();
     match (&raw.model, &raw.file) {
         (Some(m), None) => {
-            if !params.is_empty() {
+            let cstr = |mut c: Cstr| -> Result<Arc<dyn Process>, String> {
+                for (k, v) in &params {
+                    let slot = match k.to_lowercase().as_str() {
+                        "da" => &mut c.da,
+                        "gamma" => &mut c.gamma,
+                        "b" => &mut c.b,
+                        "beta" => &mut c.beta,
+                        "measurement_delay" => &mut c.measurement_delay,
+                        o => {
+                            return Err(format!(
+                                "[process] params: '{o}' is not a parameter of {m} (Da, gamma, B, beta, measurement_delay)"
+                            ))
+                        }
+                    };
+                    if !(v.is_finite() && *v >= 0.0) {
+                        return Err(format!(
+                            "[process] params: {k} = {v} must be finite and >= 0"
+                        ));
+                    }
+                    *slot = *v;
+                }
+                if !(c.da > 0.0 && c.b > 0.0 && c.beta > 0.0 && c.gamma > 0.0) {
+                    return Err("[process] params: Da, gamma, B and beta must be > 0".into());
+                }
+                Ok(Arc::new(c))
+            };
+            if !params.is_empty() && !m.starts_with("cstr") {
                 return Err(format!(
-                    "[process] params: a bundled model ({m}) takes no overrides here; write a process file"
+                    "[process] params: the bundled {m} takes no overrides here; write a process file"
                 ));
             }
             let p: Arc<dyn Process> = match m.as_str() {
                 "tank" => Arc::new(LevelTank::default()),
-                "cstr-a" => Arc::new(Cstr::set_a()),
-                "cstr-b" => Arc::new(Cstr::set_b()),
+                "cstr-a" => cstr(Cstr::set_a())?,
+                "cstr-b" => cstr(Cstr::set_b())?,
                 o => {
                     return Err(format!(
                         "[process] model = '{o}' (expected tank, cstr-a, cstr-b)"
@@ -561,8 +665,50 @@ pub struct ScenarioResult {
     /// not hold the set point there. Tolerance: the settling band of the largest set-point
     /// step, and at least 3 noise standard deviations.
     pub not_held: Vec<f64>,
+    /// How an identified controller was made (experiment, model, design).
+    pub derivation: Option<Derivation>,
     #[serde(skip)]
     pub trace: Option<Trace>,
+}
+
+/// The experiment, the identified model and the design behind an `identified-wise-pid`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Derivation {
+    /// The equilibrium the relay ran around.
+    pub x_e: Vec<f64>,
+    pub u_e: f64,
+    pub y_e: f64,
+    /// Relay levels as deviations from `u_e`.
+    pub relay_high: f64,
+    pub relay_low: f64,
+    pub relay_period: f64,
+    pub relay_amplitude: f64,
+    /// `mean y / mean u` over whole periods of the record.
+    pub dc_ratio: Option<f64>,
+    /// The identified model (the delay included) and the exact linearisation at the same point.
+    pub identified: String,
+    pub linearisation: String,
+    pub identified_static_gain: Option<f64>,
+    pub linearisation_static_gain: Option<f64>,
+    /// The period of the identified model under the same relay against the record's (< 2 %).
+    pub predicted_period_error: Option<f64>,
+    pub controller_spec: String,
+    /// `Kc / Kc_lo` and `Kc_hi / Kc` by the independent loop analysis (equal at the optimum).
+    pub gain_margin_lower: Option<f64>,
+    pub gain_margin_upper: Option<f64>,
+    /// `ISE_setpoint + ISE_load` of the design on the identified model.
+    pub design_objective: Option<f64>,
+    /// The square-element test: its `kq`, the static point's `y/u` (type I: `G(0)`), or the
+    /// frequency of its cycle (types II, III: the minimum point).
+    pub square_kq: Option<f64>,
+    pub square_dc_gain: Option<f64>,
+    pub square_frequency: Option<f64>,
+    #[serde(skip)]
+    pub square_record: Option<crate::sim::experiment::ExperimentRecord>,
+    #[serde(skip)]
+    pub record: Option<crate::sim::experiment::ExperimentRecord>,
+    #[serde(skip)]
+    pub models: Option<(Plant, Plant)>,
 }
 
 /// The local model at output `sigma`, with the equilibrium.
@@ -716,6 +862,14 @@ fn build(
             ))
         }
         ControllerEntry::Mpc { .. } => build_mpc(p, e, x0, u0),
+        ControllerEntry::IdentifiedWisePid {
+            h,
+            bias,
+            duration,
+            n,
+            m,
+            kq,
+        } => identified_wise(p, *h, *bias, *duration, (*n, *m), *kq).map(|(c, _)| c),
         ControllerEntry::NonlinearImc { lambda } => Ok(Box::new(
             NonlinearImc::new(
                 Arc::clone(&p.process),
@@ -731,6 +885,154 @@ fn build(
             .map_err(|e| e.to_string())?,
         )),
     }
+}
+
+/// METHODS 13.3 on the process: relay experiment at `design_at`, identification, weighted-ISE
+/// PID with the maximum-gain-margin `Kc` (see [`ControllerEntry::IdentifiedWisePid`]).
+fn identified_wise(
+    p: &ScenarioProblem,
+    h: f64,
+    bias: Option<f64>,
+    duration: f64,
+    (n, m): (usize, usize),
+    kq: Option<f64>,
+) -> Result<(Box<dyn Control>, Derivation), String> {
+    use crate::design::problem::{Criterion, Disturbance, Objective};
+    use crate::design::spec::{DesignSpec, DesignStructure, Method};
+    use crate::ident::{identify_with, predicted_cycle, Experiment, IdentOptions, IdentSettings};
+    use crate::sim::experiment::{
+        process_experiment, Element, ExperimentOutcome, OperatingPoint, ProcessExperiment,
+    };
+    use crate::sim::relay::Relay;
+    let t = &p.task;
+    let proc = p.process.as_ref();
+    let (x_e, u_e, g_lin) = local_at(proc, t.design_at, t.range)?;
+    let y_e = proc.output(&x_e);
+    let relay = Relay::from_amplitude(h, bias, 0.0);
+    let x = ProcessExperiment {
+        element: Element::Relay {
+            relay,
+            sampled: false,
+        },
+        duration,
+        dt: 0.01,
+        step: 1e-3,
+        noise_std: 0.0,
+        seed: 1,
+        load: None,
+    };
+    let op = OperatingPoint {
+        x: x_e.clone(),
+        u: u_e,
+        y: y_e,
+    };
+    let rec = match process_experiment(proc, &op, &x).map_err(|e| e.to_string())? {
+        ExperimentOutcome::Record(r) => r,
+        ExperimentOutcome::Diverged { t, .. } => {
+            return Err(format!(
+                "the relay experiment (h = {h}) diverged at t = {t}: the process is not relay-stabilisable there"
+            ))
+        }
+    };
+    // the square element: a second DC estimate (type I) or the minimum point (II, III)
+    let square = match kq {
+        None => None,
+        Some(kq) => {
+            let xs = ProcessExperiment {
+                element: Element::Square {
+                    kq,
+                    bias: 0.0,
+                    umax: 10.0 * h,
+                    kick: 0.1 * h,
+                    kick_time: 0.5,
+                },
+                ..x.clone()
+            };
+            match process_experiment(proc, &op, &xs).map_err(|e| e.to_string())? {
+                ExperimentOutcome::Record(r) => Some((kq, r)),
+                ExperimentOutcome::Diverged { t, .. } => {
+                    return Err(format!(
+                        "the square-element experiment (kq = {kq}) diverged at t = {t}"
+                    ))
+                }
+            }
+        }
+    };
+    let square_figures = square.as_ref().map(
+        |(kq, r)| match crate::ident::limit_cycle::static_point(&r.u, &r.y) {
+            Some(g) => (*kq, Some(g), None),
+            None => {
+                let w = Experiment::from_record(r.t.clone(), r.u.clone(), r.y.clone(), None, true)
+                    .ok()
+                    .and_then(|e| crate::ident::limit_cycle::oscillation_figures(&e).ok())
+                    .map(|f| f.ultimate_frequency);
+                (*kq, None, w)
+            }
+        },
+    );
+    let ex = Experiment::from_record(rec.t.clone(), rec.u.clone(), rec.y.clone(), None, false)
+        .map_err(|e| format!("the relay record: {e}"))?;
+    let s = IdentSettings {
+        order: Some(n),
+        numerator: Some(m),
+        delay: None,
+        q: 0,
+        trim: false,
+        integrator: false,
+        bias_compensation: true,
+    };
+    let o = IdentOptions::default();
+    let r = identify_with(&ex, &s, &o).map_err(|e| format!("identification: {e}"))?;
+    let period_err = predicted_cycle(&ex, &r.plant, &s, &o)
+        .ok()
+        .map(|c| (c.period - r.relay.period) / r.relay.period);
+    let spec = DesignSpec {
+        method: Method::WisePid,
+        ..DesignSpec::new(
+            DesignStructure::Pid,
+            Objective {
+                criterion: Criterion::Ise,
+                disturbance: Disturbance::Both { load_weight: 1.0 },
+            },
+            vec![],
+        )
+    };
+    let d = crate::design::wise::design_wise_pid(&r.plant, &spec)
+        .map_err(|e| format!("the weighted-ISE design on the identified model: {e}"))?;
+    let c = d.controller.clone().ok_or_else(|| {
+        format!(
+            "the weighted-ISE design found no controller: {:?}",
+            d.reason
+        )
+    })?;
+    let c = with_limits(c, t.u_limits);
+    let control = sampled(&c, t.ts).ok_or("the designed PID has no sampled realisation")?;
+    let deriv = Derivation {
+        x_e,
+        u_e,
+        y_e,
+        relay_high: relay.high,
+        relay_low: relay.low,
+        relay_period: r.relay.period,
+        relay_amplitude: r.relay.amplitude,
+        dc_ratio: r.relay.static_gain,
+        identified: r.plant.to_expression(),
+        linearisation: g_lin.to_expression(),
+        identified_static_gain: r.plant.static_gain(),
+        linearisation_static_gain: g_lin.static_gain(),
+        predicted_period_error: period_err,
+        controller_spec: c.to_spec(),
+        gain_margin_lower: d.analysis.as_ref().and_then(|a| a.gain_margin_lower),
+        gain_margin_upper: d.analysis.as_ref().and_then(|a| a.gain_margin_upper),
+        design_objective: d.objective,
+        square_kq: square_figures.map(|f| f.0),
+        square_dc_gain: square_figures.and_then(|f| f.1),
+        square_frequency: square_figures.and_then(|f| f.2),
+        square_record: square.map(|(_, r)| r),
+        record: Some(rec),
+        models: Some((r.plant, g_lin)),
+    };
+    Ok((control, deriv))
 }
 
 /// The scores of one run (see the module doc).
@@ -849,9 +1151,24 @@ fn run_one(
         peak_deviations: vec![],
         qp: None,
         not_held: vec![],
+        derivation: None,
         trace: None,
     };
-    let mut c = match build(p, e, x0, u0) {
+    let built = match e {
+        ControllerEntry::IdentifiedWisePid {
+            h,
+            bias,
+            duration,
+            n,
+            m,
+            kq,
+        } => identified_wise(p, *h, *bias, *duration, (*n, *m), *kq).map(|(c, d)| {
+            res.derivation = Some(d);
+            c
+        }),
+        _ => build(p, e, x0, u0),
+    };
+    let mut c = match built {
         Ok(c) => c,
         Err(reason) => {
             res.reason = Some(reason);

@@ -200,13 +200,13 @@ fn type_check_against_the_experiment() {
 }
 
 /// A type I plant under the square element settles to a static point (METHODS 11.2): no cycle
-/// to identify from, and the error gives u/y = G(0) = -1.
+/// to identify from, and the error gives y/u = G(0) = -1.
 #[test]
 fn static_square_record_says_why() {
     let sq = square_record("exp(-0.5*s)/((2*s-1)*(0.5*s+1))", 1.0);
     let e = identify(&sq, &settings(2, 0)).unwrap_err().to_string();
     assert!(
-        e.contains("static point") && e.contains("u/y = -1.00"),
+        e.contains("static point") && (e.contains("y/u = -0.99") || e.contains("y/u = -1.00")),
         "{e}"
     );
 }

@@ -4,6 +4,7 @@
 mod accuracy;
 mod analysis_reference;
 mod cli;
+mod cstr_unstable;
 mod design_reference;
 mod engine;
 mod ident_reference;

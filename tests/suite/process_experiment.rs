@@ -191,7 +191,8 @@ measurement_delay = 0.2
 }
 
 /// METHODS 11.2: on a type I plant the square element settles to a static point with
-/// `kq |e| = 1/|G(0)|` and `u/y = G(0)`; here `e^{-0.5s}/((2s-1)(0.5s+1))`, G(0) = -1.
+/// `kq |e| = 1/|G(0)|` and `y/u = G(0)` (METHODS writes u/y, which is the same only for |G(0)| = 1);
+/// here `e^{-0.5s}/((2s-1)(0.5s+1))`, G(0) = -1, and the CSTR below.
 #[test]
 fn square_element_static_point_on_type_one() {
     let g = Plant::parse("exp(-0.5*s)/((2*s-1)*(0.5*s+1))").unwrap();
@@ -402,4 +403,29 @@ fn experiment_on_a_process_from_the_command_line() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("diverged"), "{err}");
     assert!(!csv.exists());
+}
+
+/// METHODS 11.2 on the nonlinear CSTR (type I at its middle state, G(0) = -1.3146): the square
+/// element settles to the static point with `|y| = 1/(kq |G(0)|)` and `y/u = G(0)` (a secant of
+/// the steady-state map over 0.04, so within 0.5 %).
+#[test]
+fn square_element_static_point_on_the_cstr() {
+    let mut c = Cstr::set_a();
+    c.measurement_delay = 0.2;
+    let op = middle_state(&c);
+    let mut x = square_x(20.0, 60.0, 0.01);
+    x.element = Element::Square {
+        kq: 20.0,
+        bias: 0.0,
+        umax: 0.5,
+        kick: 0.005,
+        kick_time: 0.5,
+    };
+    let r = record(process_experiment(&c, &op, &x).unwrap());
+    let (u, y) = (*r.u.last().unwrap(), *r.y.last().unwrap());
+    assert!(((y / u) + 1.3146).abs() < 0.005 * 1.3146, "y/u = {}", y / u);
+    assert!(
+        (y.abs() - 1.0 / (20.0 * 1.3146)).abs() < 0.005 * y.abs(),
+        "y = {y}"
+    );
 }
