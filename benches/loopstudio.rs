@@ -177,6 +177,60 @@ fn predictive(c: &mut Criterion) {
     }
 }
 
+/// Issue 10: every steady state of the CSTR with its linearisation (what `loopstudio process
+/// --model cstr-a` computes), a 200-time-unit relay experiment on the nonlinear CSTR (RK4 at
+/// 1 ms, located switches through the measurement delay, record at 0.01), and the exact relay
+/// cycle of a delayed plant.
+fn processes(c: &mut Criterion) {
+    use loopstudio::analysis::relay_cycle::symmetric_relay_cycle;
+    use loopstudio::process::bundled::Cstr;
+    use loopstudio::process::manifold::{operating_point, steady_states};
+    use loopstudio::sim::experiment::{
+        process_experiment, Element, OperatingPoint, ProcessExperiment,
+    };
+    use loopstudio::sim::relay::Relay;
+    let cstr = Cstr::set_a();
+    c.bench_function("process/cstr-a/all-steady-states-and-linearisations", |b| {
+        b.iter(|| {
+            let ss = steady_states(black_box(&cstr), 0.0, 0.0, 8.0).unwrap();
+            assert_eq!(ss.len(), 3);
+            ss.iter()
+                .map(|s| operating_point(&cstr, s).unwrap())
+                .collect::<Vec<_>>()
+        })
+    });
+    let mut delayed = Cstr::set_a();
+    delayed.measurement_delay = 0.2;
+    let ss = steady_states(&delayed, 0.0, 0.0, 8.0).unwrap();
+    let op = OperatingPoint {
+        x: ss[1].x.clone(),
+        u: ss[1].u,
+        y: ss[1].y,
+    };
+    let x = ProcessExperiment {
+        element: Element::Relay {
+            relay: Relay::from_amplitude(0.05, None, 0.0),
+            sampled: false,
+        },
+        duration: 200.0,
+        dt: 0.01,
+        step: 1e-3,
+        noise_std: 0.0,
+        seed: 1,
+        load: None,
+    };
+    c.bench_function(
+        "relay/experiment/200s-nonlinear-cstr-rk4-1ms-delay0.2",
+        |b| b.iter(|| process_experiment(black_box(&delayed), &op, &x).unwrap()),
+    );
+    let g = Plant::parse("(3*s+1)*exp(-0.3*s)/((2*s-1)*(s-1))").unwrap();
+    c.bench_function(
+        "analysis/relay-cycle/exact-periodic-solution/type-II",
+        |b| b.iter(|| symmetric_relay_cycle(black_box(&g), 1.0, 0.0).unwrap()),
+    );
+}
+
+criterion_group!(process_benches, processes);
 criterion_group!(kernel_benches, kernels);
 criterion_group!(mpc_benches, predictive);
 criterion_group!(ident_benches, identification);
@@ -186,5 +240,6 @@ criterion_main!(
     kernel_benches,
     design_benches,
     ident_benches,
-    mpc_benches
+    mpc_benches,
+    process_benches
 );

@@ -165,6 +165,9 @@ struct OutputLine {
     y: Vec<f64>,
     /// `(y'(t_i+), y'(t_{i+1}-))` of piece `i`; empty without a delay.
     slopes: Vec<(f64, f64)>,
+    /// The input and end slope of the last piece: the next piece starts from the same state, so
+    /// under the same input its start slope is this one.
+    last: Option<(f64, f64)>,
     delay: f64,
 }
 
@@ -185,8 +188,13 @@ impl OutputLine {
         self.t.push(t);
         self.y.push(p.output(x.as_slice()));
         if self.delay > 0.0 {
-            self.slopes
-                .push((output_slope(p, x_old, w), output_slope(p, x, w)));
+            let d0 = match self.last {
+                Some((w0, d)) if w0 == w => d,
+                _ => output_slope(p, x_old, w),
+            };
+            let d1 = output_slope(p, x, w);
+            self.last = Some((w, d1));
+            self.slopes.push((d0, d1));
         }
     }
 
@@ -281,6 +289,7 @@ pub fn simulate_loop(
         t: vec![0.0],
         y: vec![process.output(x.as_slice())],
         slopes: Vec::new(),
+        last: None,
         delay: process.measurement_delay(),
     };
     let mut exact = if s.force_rk4 {
