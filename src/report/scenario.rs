@@ -92,9 +92,19 @@ fn csv_field(s: &str) -> String {
 
 /// `scenario.csv`: one row per controller.
 pub fn scenario_csv(results: &[ScenarioResult]) -> String {
-    let mut s = HEADER.join(",") + "\n";
+    // a sweep adds the case as the first column
+    let swept = results.iter().any(|r| r.case.is_some());
+    let mut s = if swept {
+        "case,".to_string()
+    } else {
+        String::new()
+    } + &HEADER.join(",")
+        + "\n";
     for r in results {
-        let row: Vec<String> = cells(r, num).iter().map(|c| csv_field(c)).collect();
+        let mut row: Vec<String> = cells(r, num).iter().map(|c| csv_field(c)).collect();
+        if swept {
+            row.insert(0, csv_field(r.case.as_deref().unwrap_or("")));
+        }
         s += &(row.join(",") + "\n");
     }
     s

@@ -61,7 +61,7 @@ struct RawMeta {
     description: Option<String>,
 }
 
-#[derive(Deserialize, Debug)]
+#[derive(Deserialize, Debug, Clone)]
 #[serde(deny_unknown_fields)]
 struct RawProcess {
     model: Option<String>,
@@ -69,7 +69,7 @@ struct RawProcess {
     params: Option<BTreeMap<String, f64>>,
 }
 
-#[derive(Deserialize, Debug)]
+#[derive(Deserialize, Debug, Clone)]
 #[serde(deny_unknown_fields)]
 struct RawScenarioTask {
     kind: String,
@@ -99,6 +99,8 @@ struct RawScenarioProblem {
     process: RawProcess,
     tasks: Vec<RawScenarioTask>,
     report: Option<RawReportSettings>,
+    /// Axes of a sweep: a process parameter each, or a `{name}` placeholder in the controllers.
+    sweep: Option<BTreeMap<String, Vec<f64>>>,
 }
 
 /// How one controller of a scenario is made.
@@ -246,6 +248,8 @@ pub struct ScenarioProblem {
     pub process: Arc<dyn Process>,
     pub task: ScenarioTask,
     pub charts: bool,
+    /// A sweep's cases (`name=value,...`, the problem of each); empty without a `[sweep]`.
+    pub cases: Vec<(String, ScenarioProblem)>,
 }
 
 /// Whether a problem file is a scenario problem (it has a `[process]` table).
@@ -630,14 +634,103 @@ pub fn parse_scenario(
             "a scenario problem has exactly one [[tasks]] of kind = \"scenario\"".into(),
         ));
     };
+    let charts = raw.report.and_then(|r| r.charts).unwrap_or(true);
+    let cases = match &raw.sweep {
+        None => vec![],
+        Some(axes) => {
+            sweep_cases(axes, &raw.process, &task, dir, &raw.meta.name, charts).map_err(err)?
+        }
+    };
+    // the base problem: the first case's controllers when they hold placeholders
+    let base_task = match cases.first() {
+        Some((_, c)) => c.task.clone(),
+        None => resolve_task(task).map_err(err)?,
+    };
     Ok(ScenarioProblem {
         name: raw.meta.name,
         description: raw.meta.description.unwrap_or_default(),
         process_label,
         process,
-        task: resolve_task(task).map_err(err)?,
-        charts: raw.report.and_then(|r| r.charts).unwrap_or(true),
+        task: base_task,
+        charts,
+        cases,
     })
+}
+
+/// The cases of a `[sweep]`: the cartesian product of the axes (the last axis fastest). An axis
+/// named in a controller as `{name}` is substituted there; any other axis overrides the process
+/// parameter of that name (`resolve_process` refuses unknown ones).
+fn sweep_cases(
+    axes: &BTreeMap<String, Vec<f64>>,
+    process: &RawProcess,
+    task: &RawScenarioTask,
+    dir: &Path,
+    name: &str,
+    charts: bool,
+) -> Result<Vec<(String, ScenarioProblem)>, String> {
+    let mut total = 1usize;
+    for (k, v) in axes {
+        if v.is_empty() || v.iter().any(|x| !x.is_finite()) {
+            return Err(format!("[sweep] {k}: needs at least one finite value"));
+        }
+        total = total.saturating_mul(v.len());
+    }
+    if total > 10_000 {
+        return Err(format!(
+            "[sweep]: {total} cases; a scenario sweep takes at most 10000"
+        ));
+    }
+    let names: Vec<&String> = axes.keys().collect();
+    let placeholder = |k: &str| {
+        task.controllers
+            .iter()
+            .any(|c| c.contains(&format!("{{{k}}}")))
+    };
+    let mut out = Vec::with_capacity(total);
+    for i in 0..total {
+        let mut rest = i;
+        let mut values = vec![0.0; names.len()];
+        for (j, k) in names.iter().enumerate().rev() {
+            let v = &axes[*k];
+            values[j] = v[rest % v.len()];
+            rest /= v.len();
+        }
+        let mut pr = process.clone();
+        let mut tk = task.clone();
+        let mut params = pr.params.clone().unwrap_or_default();
+        for (k, v) in names.iter().zip(&values) {
+            if placeholder(k) {
+                for c in &mut tk.controllers {
+                    *c = c.replace(&format!("{{{k}}}"), &v.to_string());
+                }
+            } else {
+                params.insert((*k).clone(), *v);
+            }
+        }
+        pr.params = Some(params);
+        let label = names
+            .iter()
+            .zip(&values)
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect::<Vec<_>>()
+            .join(",");
+        let (process_label, proc_) =
+            resolve_process(&pr, dir).map_err(|e| format!("[sweep] case {label}: {e}"))?;
+        let task = resolve_task(tk).map_err(|e| format!("[sweep] case {label}: {e}"))?;
+        out.push((
+            label,
+            ScenarioProblem {
+                name: name.to_string(),
+                description: String::new(),
+                process_label,
+                process: proc_,
+                task,
+                charts,
+                cases: vec![],
+            },
+        ));
+    }
+    Ok(out)
 }
 
 /// One controller's run and its scores.
@@ -667,6 +760,9 @@ pub struct ScenarioResult {
     pub not_held: Vec<f64>,
     /// How an identified controller was made (experiment, model, design).
     pub derivation: Option<Derivation>,
+    /// The sweep case (`name=value,...`); absent without a `[sweep]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub case: Option<String>,
     #[serde(skip)]
     pub trace: Option<Trace>,
 }
@@ -1152,6 +1248,7 @@ fn run_one(
         qp: None,
         not_held: vec![],
         derivation: None,
+        case: None,
         trace: None,
     };
     let built = match e {
@@ -1264,6 +1361,17 @@ fn not_held(t: &ScenarioTask, tr: &Trace) -> Vec<f64> {
 
 /// Run every controller of the problem (in parallel; results in the file's order).
 pub fn run_scenario(p: &ScenarioProblem) -> Result<Vec<ScenarioResult>, ScenarioError> {
+    if !p.cases.is_empty() {
+        let mut all = Vec::new();
+        for (label, c) in &p.cases {
+            for mut r in run_scenario(c)? {
+                r.label = format!("{label}: {}", r.label);
+                r.case = Some(label.clone());
+                all.push(r);
+            }
+        }
+        return Ok(all);
+    }
     let t = &p.task;
     let (x0, u0, _) =
         local_at(p.process.as_ref(), t.setpoint.initial, t.range).map_err(|m| ScenarioError {

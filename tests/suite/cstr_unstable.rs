@@ -99,3 +99,63 @@ fn cstr_identify_design_and_close_the_loop_on_the_nonlinear_reactor() {
         }
     }
 }
+
+/// Issue 10 item 7: a `[sweep]` over a process parameter (the measurement delay) and a
+/// controller placeholder (the relay amplitude `{h}`): every case identifies its own delay; an
+/// unknown parameter is refused with its name.
+#[test]
+fn sweep_over_process_parameters_and_the_relay_amplitude() {
+    let text = r#"
+[meta]
+name = "cstr-sweep"
+[process]
+model = "cstr-a"
+[sweep]
+measurement_delay = [0.1, 0.3]
+h = [0.05, 0.1]
+[[tasks]]
+kind = "scenario"
+ts = 0.01
+duration = 20.0
+setpoints = "0:2.7517,1:2.9"
+range = [2.0, 3.6]
+controllers = ["identified-wise-pid:h={h},duration=40"]
+"#;
+    let p = parse_scenario("sweep.toml", text, Path::new(".")).unwrap();
+    assert_eq!(p.cases.len(), 4);
+    let res = run_scenario(&p).unwrap();
+    assert_eq!(res.len(), 4);
+    for r in &res {
+        let case = r.case.as_deref().unwrap();
+        let delay: f64 = case
+            .split(',')
+            .find_map(|kv| kv.strip_prefix("measurement_delay="))
+            .unwrap()
+            .parse()
+            .unwrap();
+        let h: f64 = case
+            .split(',')
+            .find_map(|kv| kv.strip_prefix("h="))
+            .unwrap()
+            .parse()
+            .unwrap();
+        let d = r.derivation.as_ref().unwrap();
+        assert!(
+            (d.relay_high - 1.2 * h).abs() < 1e-12,
+            "{case}: {}",
+            d.relay_high
+        );
+        let g = loopstudio::model::Plant::parse(&d.identified).unwrap();
+        assert!((g.delay - delay).abs() < 1e-3, "{case}: {}", g.delay);
+        assert_eq!(r.status, "ok", "{case}: {:?}", r.reason);
+        assert!(r.label.starts_with(case));
+    }
+    let csv = loopstudio::report::scenario::scenario_csv(&res);
+    assert!(csv.starts_with("case,controller,"));
+    let bad = text.replace("measurement_delay = [0.1, 0.3]", "Dq = [0.1]");
+    let e = parse_scenario("sweep.toml", &bad, Path::new("."))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("Dq") || e.contains("dq"), "{e}");
+}
