@@ -296,8 +296,36 @@ pub fn element_experiment(a: &ElementArgs) -> Result<ExitCode> {
     let rec = match process_experiment(p.as_ref(), &op, &x).context("experiment")? {
         ExperimentOutcome::Record(r) => r,
         ExperimentOutcome::Diverged { t, .. } => {
+            // the prediction of the exact relay cycle on the local model (METHODS 10.4)
+            let prediction = match element {
+                Element::Relay { .. } => {
+                    loopstudio::process::linearize(p.as_ref(), &op.x, op.u)
+                        .plant()
+                        .ok()
+                        .and_then(|g| {
+                            let an = loopstudio::analysis::analyze_plant(&g).ok()?;
+                            let st = loopstudio::analysis::relay_cycle::stabilisability(&g, &an);
+                            Some(match (st.relay_stabilisable, st.relay_reason) {
+                                (false, Some(r)) => format!(
+                                    " (the local model {} is predicted not relay-stabilisable: {r}{})",
+                                    g.to_expression(),
+                                    st.suited_experiments
+                                        .first()
+                                        .map(|e| format!("; suited: {e}"))
+                                        .unwrap_or_default()
+                                ),
+                                _ => format!(
+                                    " (the local model {} is relay-stabilisable: the nonlinearity or the start took the loop away)",
+                                    g.to_expression()
+                                ),
+                            })
+                        })
+                        .unwrap_or_default()
+                }
+                Element::Square { .. } => String::new(),
+            };
             errln!(
-                "experiment: the loop diverged (|y - y_e| > {:e} or a non-finite state at t = {t}): the {} does not stabilise {desc}; no record written",
+                "experiment: the loop diverged (|y - y_e| > {:e} or a non-finite state at t = {t}): the {} does not stabilise {desc}{prediction}; no record written",
                 loopstudio::sim::experiment::DIVERGENCE_LIMIT,
                 element_header(&element)
             );

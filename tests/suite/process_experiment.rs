@@ -402,6 +402,7 @@ fn experiment_on_a_process_from_the_command_line() {
     ]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("diverged"), "{err}");
+    assert!(err.contains("predicted not relay-stabilisable"), "{err}");
     assert!(!csv.exists());
 }
 
