@@ -111,7 +111,8 @@ pub fn local_models(
 ) -> Result<Vec<LocalModel>, NlControlError> {
     check_range(lo, hi)?;
     let m = trace_manifold(p, lo, hi, 200)?;
-    let turning: Vec<f64> = m.turning_points.iter().map(|t| t.0).collect();
+    let mut turning: Vec<f64> = m.turning_points.iter().map(|t| t.0).collect();
+    turning.sort_by(f64::total_cmp);
     let mut out = Vec::new();
     for sigma in sigma_grid(lo, hi, n, &turning) {
         let near = m
