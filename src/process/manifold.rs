@@ -10,16 +10,17 @@
 //! tangent by more than ~8 degrees or moves the output by more than 1.5 grid steps
 //! `(to - from)/n`, and grows by 1.5 after a fast convergence, bounded so that the points are
 //! at most a grid step apart in the output. The trace starts at the equilibrium with the
-//! output of the initial guess (clamped to `[from, to]`; else `from`, the middle or `to`),
-//! oriented so the output increases, runs in both directions and stops where the output
-//! leaves `[from, to]` (the crossing solved for exactly), when the curve closes on itself (an
-//! isola: the last point repeats the first) or after `50 n + 1000` steps.
+//! output of the initial guess (clamped to `[from, to]`; else `from`, the middle or `to`, else
+//! the steady state for `u = 0` from the initial guess), runs in both directions and stops
+//! where the output leaves `[from, to]` (the crossing solved for exactly), when the curve
+//! closes on itself (an isola: the last point repeats the first) or after `50 n + 1000` steps.
 //!
 //! Turning points are where the `u` component of the tangent changes sign between two points,
 //! refined by the Illinois method along the chord to `|t_u| <= 1e-14` (the extremum of `u`
-//! along the arc), and inserted into the points. `points` are in arc order, which is ascending
-//! in the output whenever the output is monotone along the arc (a manifold that folds back in
-//! the output is traced through the fold and keeps the arc order). Between consecutive points
+//! along the arc), and inserted into the points. `points` are in arc order from the end with the
+//! lower output to the one with the higher, so ascending in the output whenever the output is
+//! monotone along the arc (a manifold that folds back in the output is traced through the fold
+//! and keeps the arc order). Between consecutive points
 //! `u` is then monotone, so the steady states for a given `u` are the sign changes of
 //! `u_e - u` between consecutive points, each located on the arc (Illinois along the chord)
 //! and refined by Newton on `f(x, u) = 0`.
@@ -303,7 +304,11 @@ fn start_point(p: &dyn Process, from: f64, to: f64) -> Result<Z, ProcessError> {
             Err(e) => err = Some(e),
         }
     }
-    Err(err.expect("tried at least one start"))
+    // the steady state for u = 0 from the initial guess
+    match steady_state(p, 0.0, &x_guess) {
+        Ok(ss) if ss.y >= from && ss.y <= to => Ok(pack(&ss.x, 0.0)),
+        _ => Err(err.expect("tried at least one start")),
+    }
 }
 
 struct Trace<'a> {
@@ -336,11 +341,7 @@ impl Trace<'_> {
         for step in 0..self.max_steps {
             let y = y_of(&z);
             let ty = output_rate(p, &z, &t).abs();
-            let h0 = if ty > 0.0 {
-                ds.min(self.hy / ty)
-            } else {
-                ds
-            };
+            let h0 = if ty > 0.0 { ds.min(self.hy / ty) } else { ds };
             let mut h = h0;
             let (zn, tn, fast) = loop {
                 if h < ds_min {
@@ -377,12 +378,9 @@ impl Trace<'_> {
                 let bound = if yn < self.from { self.from } else { self.to };
                 let frac = ((bound - y) / (yn - y)).clamp(0.0, 1.0);
                 let guess = &z + (&zn - &z) * frac;
-                if let Ok((xb, ub)) = equilibrium_at(p, bound, &guess.as_slice()[..n], guess[n])
-                {
+                if let Ok((xb, ub)) = equilibrium_at(p, bound, &guess.as_slice()[..n], guess[n]) {
                     let zb = pack(&xb, ub);
-                    if (&zb - &guess).norm() <= h
-                        && (&zb - &z).norm() > 1e-12 * (1.0 + z.norm())
-                    {
+                    if (&zb - &guess).norm() <= h && (&zb - &z).norm() > 1e-12 * (1.0 + z.norm()) {
                         ts.push(tangent(p, &zb, &t).unwrap_or_else(|| t.clone()));
                         zs.push(zb);
                     }
@@ -480,8 +478,8 @@ pub fn trace_manifold(
             }
         }
     }
-    // ascending in the output when it is monotone (the start's orientation gives that already)
-    if points.windows(2).all(|w| w[1].y <= w[0].y) && points.len() > 1 {
+    // from the lower end of the output to the upper: ascending when the output is monotone
+    if !closed && points.len() > 1 && points[0].y > points[points.len() - 1].y {
         points.reverse();
         turning_points.reverse();
     }

@@ -1230,6 +1230,37 @@ fn process_json_contract() {
     assert_eq!(tp.len(), 2);
     assert!((tp[0]["u"].as_f64().unwrap() - 0.5269).abs() < 1e-4);
     assert!(v["manifold"].as_array().unwrap().len() > 100);
+    // a process file whose output folds along the manifold (y = x2 - 6 x1): traced through
+    // the folds by arclength, the three steady states at u = 0 found
+    let file = std::env::temp_dir().join(format!("ls-fold-{}.toml", std::process::id()));
+    std::fs::write(
+        &file,
+        "[process]\nname = \"fold\"\nstates = [\"x1\", \"x2\"]\nx0 = [0.45, 2.75]\n\
+         input = \"u\"\noutput = \"x2 - 6*x1\"\n\
+         parameters = { Da = 0.072, gamma = 20.0, B = 8.0, beta = 0.3 }\n\
+         equations.x1 = \"-x1 + Da*(1 - x1)*exp(x2/(1 + x2/gamma))\"\n\
+         equations.x2 = \"-x2 + B*Da*(1 - x1)*exp(x2/(1 + x2/gamma)) - beta*(x2 - u)\"\n",
+    )
+    .unwrap();
+    let f = file.to_str().unwrap();
+    let v = json(&[
+        "process",
+        "--model",
+        f,
+        "--range=-0.45..1",
+        "--manifold=-0.45..1",
+        "--json",
+    ]);
+    std::fs::remove_file(&file).ok();
+    assert_eq!(v["steady_states"].as_array().unwrap().len(), 3, "{v}");
+    assert_eq!(v["turning_points"].as_array().unwrap().len(), 2, "{v}");
+    let ys: Vec<f64> = v["manifold"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|q| q["y"].as_f64().unwrap())
+        .collect();
+    assert!(ys.windows(2).any(|w| w[1] < w[0]) && ys[0] == -0.45 && ys[ys.len() - 1] == 1.0);
     // set B: one unstable focus (type III), G(0) = 5.948
     let v = json(&["process", "--model", "cstr-b", "--json"]);
     let ss = v["steady_states"].as_array().unwrap();

@@ -10,6 +10,7 @@ mod engine;
 mod ident_reference;
 mod ident_unstable;
 mod ident_validation;
+mod manifold;
 mod mpc;
 mod mpc_shortcut;
 mod nlcontrol;
