@@ -9,7 +9,7 @@
 //! alike. The step `ds` is halved when Newton fails, jumps (a correction over `ds/2`), turns the
 //! tangent by more than ~8 degrees or moves the output by more than 1.5 grid steps
 //! `(to - from)/n`, and grows by 1.5 after a fast convergence, bounded so that the points are
-//! at most a grid step apart in the output. The trace starts at the equilibrium with the
+//! about a grid step apart in the output or closer (at most 1.5). The trace starts at the equilibrium with the
 //! output of the initial guess (clamped to `[from, to]`; else `from`, the middle or `to`, else
 //! the steady state for `u = 0` from the initial guess), runs in both directions and stops
 //! where the output leaves `[from, to]` (the crossing solved for exactly), when the curve
