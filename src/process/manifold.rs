@@ -1,29 +1,28 @@
-//! The equilibrium manifold `{(x, u): f(x, u) = 0}` (METHODS 17.1), every steady state for a
-//! given input, and the operating-point facts that `loopstudio process` reports.
+//! The equilibrium manifold `{(x, u): f(x, u) = 0}` (METHODS 17.1), every steady state for a given
+//! input, and the operating-point facts that `loopstudio process` reports.
 //!
 //! The manifold is traced by pseudo-arclength continuation on `z = (x, u)`: `f(z) = 0` is `n`
-//! equations in `n + 1` unknowns, a curve. At each point the unit tangent `t` is the null vector
-//! of the `n x (n + 1)` Jacobian `[A B]` (exact Jacobians), oriented by the previous tangent
-//! (`t . t_prev > 0`); the predictor `z + ds t` is corrected by Newton on
-//! `[f(z); t . (z - z_pred)] = 0`, which is regular at turning points in `u` and in the output
-//! alike. The step `ds` is halved when Newton fails, jumps (a correction over `ds/2`), turns the
-//! tangent by more than ~8 degrees or moves the output by more than 1.5 grid steps
-//! `(to - from)/n`, and grows by 1.5 after a fast convergence, bounded so that the points are
-//! about a grid step apart in the output or closer (at most 1.5). The trace starts at the equilibrium with the
-//! output of the initial guess (clamped to `[from, to]`; else `from`, the middle or `to`, else
-//! the steady state for `u = 0` from the initial guess), runs in both directions and stops
-//! where the output leaves `[from, to]` (the crossing solved for exactly), when the curve
-//! closes on itself (an isola: the last point repeats the first) or after `50 n + 1000` steps.
+//! equations in `n + 1` unknowns, a curve. At each point the unit tangent `t` is the null vector of
+//! the `n x (n + 1)` Jacobian `[A B]` (exact Jacobians), oriented by the previous tangent (`t .
+//! t_prev > 0`); the predictor `z + ds t` is corrected by Newton on `[f(z); t . (z - z_pred)] = 0`,
+//! which is regular at turning points in `u` and in the output alike. The step `ds` is halved when
+//! Newton fails, jumps (a correction over `ds/2`), turns the tangent by more than ~8 degrees or
+//! moves the output by more than 1.5 grid steps `(to - from)/n`, and grows by 1.5 after a fast
+//! convergence, bounded so that the points are about a grid step apart in the output or closer (at
+//! most 1.5 steps). The trace starts at the equilibrium with the output of the initial guess
+//! (clamped to `[from, to]`; else `from`, the middle or `to`, else the steady state for `u = 0`
+//! from the initial guess), runs in both directions and stops where the output leaves `[from, to]`
+//! (the crossing solved for exactly), when the curve closes on itself (an isola: the last point
+//! repeats the first) or after `50 n + 1000` steps.
 //!
 //! Turning points are where the `u` component of the tangent changes sign between two points,
-//! refined by the Illinois method along the chord to `|t_u| <= 1e-14` (the extremum of `u`
-//! along the arc), and inserted into the points. `points` are in arc order from the end with the
-//! lower output to the one with the higher, so ascending in the output whenever the output is
-//! monotone along the arc (a manifold that folds back in the output is traced through the fold
-//! and keeps the arc order). Between consecutive points
-//! `u` is then monotone, so the steady states for a given `u` are the sign changes of
-//! `u_e - u` between consecutive points, each located on the arc (Illinois along the chord)
-//! and refined by Newton on `f(x, u) = 0`.
+//! refined by the Illinois method along the chord to `|t_u| <= 1e-14` (the extremum of `u` along
+//! the arc), and inserted into the points. `points` are in arc order from the end with the lower
+//! output to the one with the higher, so ascending in the output whenever the output is monotone
+//! along the arc (a manifold that folds back in the output is traced through the fold and keeps the
+//! arc order). Between consecutive points `u` is then monotone, so the steady states for a given
+//! `u` are the sign changes of `u_e - u` between consecutive points, each located on the arc
+//! (Illinois along the chord) and refined by Newton on `f(x, u) = 0`.
 
 use super::{jacobians, linearize, steady_state, Process, ProcessError, SteadyState};
 use crate::model::UnstableType;
