@@ -261,10 +261,13 @@ fn tank_benchmark_of_methods_18_3() {
         asym.push(a);
     }
     // The IMC meets the METHODS 18.3 criterion (measured 0.06) and beats the fixed PI (0.12).
-    // The scheduled PI does not separate from the fixed one on this criterion (measured 0.25):
-    // under this design Kc = (tau + theta^2/(2(lambda + theta)))/(K (lambda + theta)) with
-    // K = tau is nearly constant over the range, only Ti follows the level, and the up step
-    // runs into q_in = 3; its settling is asserted, not its symmetry.
+    // The scheduled PI does not separate from the fixed one on this criterion (measured 0.25
+    // with the filtered output, 0.14 scheduled on the output itself): for the tank the local
+    // model has K = 2 sqrt(h) and tau = 2 A sqrt(h), so the desired-response PI's
+    // Kc = (tau + theta^2/(2(lambda + theta)))/(K (lambda + theta)) ~ A/(lambda + theta) is the
+    // same at every level and only Ti follows it: the fixed PI is already nearly the scheduled
+    // one (the input limit is not what separates them: the runs barely saturate). Its settling
+    // is asserted, not a symmetry the design cannot give.
     assert!(asym[1] < 0.25, "nonlinear IMC asymmetry {}", asym[1]);
     assert!(asym[2] > asym[1], "linear PI asymmetry {:?}", asym);
     assert!(asym[0] < 0.3, "nonlinear PID asymmetry {}", asym[0]);
