@@ -1248,6 +1248,7 @@ fn identify_cmd(
         .with_context(|| format!("--data '{}'", data.display()))?;
     // a requested order the data do not support is lowered, and the report says why
     let (r, reduction) = supported_order(&x, &settings, &opts, r);
+    let (r, type_steering) = loopstudio::ident::steer_by_type(&x, &settings, &opts, r);
     let settings = IdentSettings {
         order: reduction.as_ref().map(|red| red.used).or(settings.order),
         numerator: match (&reduction, settings.numerator) {
@@ -1273,6 +1274,7 @@ fn identify_cmd(
         "status": if rejected.is_some() { "rejected" } else { "ok" },
         "reason": rejected,
         "type_check": types,
+        "type_steering": type_steering,
         "input": if x.held_input() { "sampled (held): square element" } else { "relay" },
         "order_reduction": reduction,
         "model": {"num": p.tf.num.descending(), "den": p.tf.den.descending(), "delay": p.delay},

@@ -41,6 +41,6 @@ pub use lsq::{model_of, Fit};
 pub use search::scan_delay;
 pub use transform::Transform;
 pub use validation::{
-    band_check, predicted_cycle, supported_order, type_check, validate, OrderReduction, TypeCheck,
-    Validation,
+    band_check, predicted_cycle, steer_by_type, supported_order, type_check, validate,
+    OrderReduction, TypeCheck, Validation,
 };

@@ -777,3 +777,44 @@ pub fn type_check(x: &Experiment, r: &Identified) -> Option<TypeCheck> {
     }
     None
 }
+
+/// METHODS 12.1 step 4 for the automatic order: when the chosen structure's type disagrees
+/// with the experiment, the candidate structures are refitted in order of AIC and the first
+/// whose model passes the [`type_check`] is taken, with a note saying so. A fixed order, or a
+/// choice that passes (or a record that says nothing about the type), is returned unchanged.
+pub fn steer_by_type(
+    x: &Experiment,
+    s: &IdentSettings,
+    o: &IdentOptions,
+    first: Identified,
+) -> (Identified, Option<String>) {
+    if s.order.is_some() || type_check(x, &first).is_none_or(|t| t.ok) {
+        return (first, None);
+    }
+    let mut cands = first.candidates.clone();
+    cands.sort_by(|a, b| a.aic.total_cmp(&b.aic));
+    for c in cands {
+        if (c.n, c.m) == (first.fit.n, first.fit.m) {
+            continue;
+        }
+        let sk = IdentSettings {
+            order: Some(c.n),
+            numerator: Some(c.m),
+            ..s.clone()
+        };
+        let Ok(r) = super::identify_with(x, &sk, o) else {
+            continue;
+        };
+        if type_check(x, &r).is_some_and(|t| t.ok) {
+            let was = type_check(x, &first)
+                .map(|t| t.model_type)
+                .unwrap_or_default();
+            let note = format!(
+                "the automatic choice ({}, {}) is type {was}, which the experiment excludes; ({}, {}) is the best structure by AIC whose type agrees (METHODS 12.1)",
+                first.fit.n, first.fit.m, c.n, c.m
+            );
+            return (r, Some(note));
+        }
+    }
+    (first, None)
+}
