@@ -82,7 +82,25 @@ pub fn symmetric_relay_cycle(g: &Plant, h: f64, eps: f64) -> Result<RelayCycle, 
     };
     let n = ss.a.nrows();
     if n == 0 {
-        return Err(no("a static gain has no relay cycle"));
+        // a pure delay K e^{-theta s}: the output is the delayed relay output, a square wave
+        // that reaches the level by a jump theta after each switch (K > 0), or latches (K < 0)
+        let k = ss.d;
+        return if g.delay > 0.0 && k > 0.0 && k * h > eps {
+            let period = 2.0 * g.delay;
+            Ok(RelayCycle {
+                period,
+                frequency: 2.0 * std::f64::consts::PI / period,
+                amplitude: k * h,
+                describing_gain: 4.0 / (std::f64::consts::PI * k),
+                spectral_radius: 0.0,
+                relay_amplitude: h,
+                hysteresis: eps,
+            })
+        } else {
+            Err(no(
+                "a static gain (or a pure delay of negative gain) has no relay cycle",
+            ))
+        };
     }
     if ss.d != 0.0 && g.delay == 0.0 {
         return Err(no(
@@ -121,7 +139,15 @@ pub fn symmetric_relay_cycle(g: &Plant, h: f64, eps: f64) -> Result<RelayCycle, 
     let t_lo = theta + 1e-9 * t_hi.max(1e-12);
     let n_scan = 3000usize;
     // geometric spacing from the smaller of the delay and the fastest time scale
-    let first = (theta.max(0.0) + (1e-3 / fast.max(1e-9)).min(1e-3 * t_hi)).max(t_lo);
+    // (the half period can be a small multiple of a tiny delay: start within 1e-3 of it)
+    let offset = (1e-3 / fast.max(1e-9))
+        .min(1e-3 * t_hi)
+        .min(if theta > 0.0 {
+            1e-3 * theta
+        } else {
+            f64::INFINITY
+        });
+    let first = (theta.max(0.0) + offset).max(t_lo);
     let grid: Vec<f64> = (0..=n_scan)
         .map(|i| first * (t_hi / first).powf(i as f64 / n_scan as f64))
         .collect();

@@ -142,6 +142,11 @@ fn operating_point(
             if !y.is_finite() {
                 return Err(anyhow!("--at '{at}': the output must be finite"));
             }
+            if name == "tank" && !(y > 0.0) {
+                return Err(anyhow!(
+                    "--at '{at}': the tank's level must be > 0 (an empty tank has no outflow to balance)"
+                ));
+            }
             if a.input.is_some() {
                 return Err(anyhow!(
                     "--at y=VALUE fixes the input by the equilibrium; drop --input"

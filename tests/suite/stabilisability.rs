@@ -211,3 +211,29 @@ fn command_line_keys_and_the_divergence_prediction() {
     );
     assert!(!csv.exists());
 }
+
+/// Outside the comfort zone: a tiny delay (the FOPDT closed form at theta = 1e-6, P = 4e-6 to
+/// first order), a huge one (1e6), a gain of 1e4, a pure delay (a square wave of period
+/// 2 theta and amplitude K h), and a pure delay of negative gain (no cycle).
+#[test]
+fn extreme_plants() {
+    for (e, theta, k) in [
+        ("exp(-1e-6*s)/(s+1)", 1e-6f64, 1.0f64),
+        ("exp(-1e6*s)/(s+1)", 1e6, 1.0),
+        ("1e4*exp(-0.01*s)/(s+1)", 0.01, 1e4),
+    ] {
+        let c = symmetric_relay_cycle(&plant(e), 1.0, 0.0).unwrap();
+        // 2 ln(2 e^theta - 1) = 2 (theta + ln(2 - e^-theta)), which does not overflow
+        let p = 2.0 * (theta + (2.0 - (-theta).exp()).ln());
+        assert!((c.period - p).abs() < 1e-6 * p, "{e}: {} vs {p}", c.period);
+        let a = k * (1.0 - (-theta).exp());
+        assert!(
+            (c.amplitude - a).abs() < 1e-6 * a,
+            "{e}: {} vs {a}",
+            c.amplitude
+        );
+    }
+    let c = symmetric_relay_cycle(&plant("2.5*exp(-0.3*s)"), 1.0, 0.0).unwrap();
+    assert!((c.period - 0.6).abs() < 1e-12 && (c.amplitude - 2.5).abs() < 1e-12);
+    assert!(symmetric_relay_cycle(&plant("-2*exp(-0.3*s)"), 1.0, 0.0).is_err());
+}
