@@ -5,7 +5,7 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use loopstudio::analysis::{analyze_loop, analyze_plant, ise_parseval, StepInput};
 use loopstudio::controller::Controller;
 use loopstudio::model::Plant;
-use loopstudio::sim::{simulate, SimSettings};
+use loopstudio::{simulate, SimSettings};
 
 fn foundation(c: &mut Criterion) {
     let g = Plant::parse("exp(-s)/(s+1)").unwrap();

@@ -34,8 +34,7 @@
 //!
 //! ## Simulation: the continuous loop and the sampled engine
 //! ```
-//! use loopstudio::{simulate, simulate_loop, Controller, DiscretePid, LinearProcess, Plant};
-//! use loopstudio::analysis::StepInput;
+//! use loopstudio::{simulate, simulate_loop, Controller, DiscretePid, LinearProcess, Plant, StepInput};
 //! use loopstudio::sim::{engine::{LoopSettings, Scenario, Schedule}, SimSettings};
 //! let g = Plant::parse("exp(-s)/(s+1)").unwrap();
 //! let c = Controller::parse("pid:kc=1,ti=1.2,td=0.2,n=10").unwrap();
@@ -119,7 +118,7 @@ pub mod report;
 pub mod sim;
 pub mod studio;
 
-pub use analysis::{analyze_loop, analyze_plant, LoopAnalysis, PlantAnalysis};
+pub use analysis::{analyze_loop, analyze_plant, simulate, LoopAnalysis, PlantAnalysis};
 pub use controller::sampled::{Control, DiscretePid};
 pub use controller::{Controller, Pid, PidForm};
 pub use design::rules::tune;
@@ -129,4 +128,4 @@ pub use model::{Plant, Tf};
 pub use process::{LinearProcess, Process};
 pub use sim::engine::simulate_loop;
 pub use sim::relay::{relay_experiment, Relay, RelayExperiment};
-pub use sim::{simulate, SimSettings};
+pub use sim::{SimSettings, StepInput};

@@ -13,12 +13,14 @@
 
 pub mod crossings;
 pub mod relay_cycle;
+pub mod response;
 pub mod scan;
 
 use crate::controller::Controller;
 use crate::model::{Plant, PlantClass, UnstableType};
 pub use crossings::{crossings, Crossings};
 use num_complex::Complex64;
+pub use response::{simulate, ResponseError};
 pub use scan::{OpenLoop, Scan};
 use serde::Serialize;
 
@@ -512,24 +514,8 @@ pub fn analyze_plant(g: &Plant) -> Result<PlantAnalysis, AnalysisError> {
     })
 }
 
-/// Which step the error integral is taken for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum StepInput {
-    /// Unit step load at the plant input, `r = 0`, `e = -y`.
-    Load,
-    /// Unit set-point step, `d = 0`, `e = r - y`.
-    Setpoint,
-}
-
-impl StepInput {
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            StepInput::Load => "load",
-            StepInput::Setpoint => "setpoint",
-        }
-    }
-}
+// The step inputs are the simulation's (`crate::sim`), also reachable here by their old path.
+pub use crate::sim::StepInput;
 
 /// ISE by Parseval's theorem: `(1/pi) int_0^inf |E(jw)|^2 dw` with
 /// `E = -G/(s(1+L))` (load) or `E = (1 + L - G C_r)/(s(1+L))` (set point), on the adaptive grid

@@ -7,7 +7,7 @@ use loopstudio::analysis::{analyze_loop, analyze_plant, StepInput};
 use loopstudio::controller::{Controller, PidForm};
 use loopstudio::design::rules::{tune, Rule, Structure, TuneOptions, TuneOutcome};
 use loopstudio::model::Plant;
-use loopstudio::sim::{simulate, SimSettings};
+use loopstudio::{simulate, SimSettings};
 use serde_json::{json, Value};
 use std::process::ExitCode;
 

@@ -17,10 +17,11 @@ use super::outcome::{
 use super::problem::{Constraint, Quantity, Sense};
 use super::spec::{DesignSpec, DesignStructure};
 use super::verify::{objective_by_simulation, objective_lean, quantity_value};
+use crate::analysis::simulate;
 use crate::analysis::{analyze_loop, LoopAnalysis, StepInput};
 use crate::controller::{Controller, PidForm};
 use crate::model::{Plant, PlantClass, Poly, Tf};
-use crate::sim::{simulate, SimSettings};
+use crate::sim::SimSettings;
 use std::time::Instant;
 
 /// The truncated controller `(f0 + ... + fr s^r)/(s (Tf s + 1)^(r-1))`.

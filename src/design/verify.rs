@@ -5,10 +5,11 @@
 use super::outcome::ConstraintReport;
 use super::problem::{Criterion, Disturbance, Objective, Quantity};
 use super::spec::DesignSpec;
+use crate::analysis::simulate;
 use crate::analysis::{analyze_loop, LoopAnalysis, StepInput};
 use crate::controller::Controller;
 use crate::model::Plant;
-use crate::sim::{simulate, SimResult, SimSettings};
+use crate::sim::{SimResult, SimSettings};
 
 /// Where the error integral of a criterion comes from.
 fn sim_criterion(r: &SimResult, c: Criterion) -> Option<f64> {

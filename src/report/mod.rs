@@ -15,8 +15,9 @@ pub mod table;
 pub(crate) use html::html_escape;
 pub use html::index_html;
 
+use crate::analysis::simulate;
 use crate::analysis::{OpenLoop, StepInput};
-use crate::sim::{simulate, SimSettings};
+use crate::sim::SimSettings;
 use crate::studio::eval::{case_controllers, CaseResult, Row};
 use crate::studio::problem::{Problem, TableLayout};
 use charts::{write_line_chart, LineChart};

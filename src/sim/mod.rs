@@ -20,11 +20,29 @@ pub mod experiment;
 pub mod inner;
 pub mod relay;
 
-use crate::analysis::{closed_loop_rhp, AnalysisError, OpenLoop, StepInput};
 use crate::controller::Controller;
-use crate::model::{Plant, StateSpace};
+use crate::model::{Plant, StateSpace, Tf};
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
+
+/// Which step the error integral is taken for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StepInput {
+    /// Unit step load at the plant input, `r = 0`, `e = -y`.
+    Load,
+    /// Unit set-point step, `d = 0`, `e = r - y`.
+    Setpoint,
+}
+
+impl StepInput {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            StepInput::Load => "load",
+            StepInput::Setpoint => "setpoint",
+        }
+    }
+}
 
 /// Errors of simulation set-up.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -46,8 +64,6 @@ pub enum SimError {
     IllPosed,
     #[error("output limits are simulated for plants with a delay only")]
     LimitsNeedDelay,
-    #[error(transparent)]
-    Analysis(#[from] AnalysisError),
     #[error("{what}: {limit}")]
     TooLarge {
         what: String,
@@ -341,13 +357,127 @@ impl Noise {
     }
 }
 
-/// Simulate a unit step of `input` for the loop of `c` and `g`.
-pub fn simulate(
+/// A unit-step simulation, checked and set up, waiting for the loop's stability verdict.
+///
+/// `sim` does not decide closed-loop stability: that is the Nyquist count of
+/// [`StepPlan::open_loop`], in `crate::analysis` (whose `simulate` is the one-call form). An
+/// unstable loop is reported, not integrated to overflow: [`StepPlan::run`] with `false` still
+/// simulates (the trace shows the divergence) but returns no error integrals.
+pub struct StepPlan<'a> {
+    c: &'a Controller,
+    /// The plant simulated: the given one, or its rational part when the delay is neglected.
+    plant: Plant,
+    input: StepInput,
+    s: &'a SimSettings,
+    delay_neglected: bool,
+    ctrl: CtrlSs,
+    realised: StateSpace,
+}
+
+impl<'a> StepPlan<'a> {
+    /// Check the settings and realise the loop of `c` and `g` for a unit step of `input`.
+    pub fn new(
+        c: &'a Controller,
+        g: &Plant,
+        input: StepInput,
+        s: &'a SimSettings,
+    ) -> Result<StepPlan<'a>, SimError> {
+        check_settings(g, s)?;
+        let mut plant = g.clone();
+        let mut delay_neglected = false;
+        if g.delay > 0.0 && s.dt.is_none() {
+            // a delay far below the loop's other time scales would force its own length as the step
+            let (fast_other, _) = time_scales_with(c, g, input, false);
+            if g.delay < TINY_DELAY * fast_other {
+                if let Ok(g2) = Plant::rational(g.tf.clone()) {
+                    plant = g2;
+                    delay_neglected = true;
+                }
+            }
+        }
+        let ctrl = controller_ss(c)?;
+        let realised = StateSpace::from_tf(&plant.tf).ok_or(SimError::ImproperController)?;
+        if ctrl.limits.is_some() && plant.delay == 0.0 {
+            return Err(SimError::LimitsNeedDelay);
+        }
+        Ok(StepPlan {
+            c,
+            plant,
+            input,
+            s,
+            delay_neglected,
+            ctrl,
+            realised,
+        })
+    }
+
+    /// The open loop `C_y(s) G(s)` and its delay, whose Nyquist count decides stability.
+    pub fn open_loop(&self) -> (Tf, f64) {
+        (self.c.feedback_tf().mul(&self.plant.tf), self.plant.delay)
+    }
+
+    /// Integrate the loop; `closed_loop_stable` is the verdict on [`StepPlan::open_loop`].
+    pub fn run(self, closed_loop_stable: bool) -> Result<SimResult, SimError> {
+        let (fast, slow) = time_scales(self.c, &self.plant, self.input);
+        let s = self.s;
+        let mut dt =
+            s.dt.unwrap_or_else(|| (fast / STEPS_PER_FAST).max(slow / 20000.0));
+        let mut nd = 0usize;
+        if self.plant.delay > 0.0 {
+            nd = (self.plant.delay / dt).ceil().max(1.0) as usize;
+            dt = self.plant.delay / nd as f64;
+        }
+        let (r_val, d_val) = match self.input {
+            StepInput::Setpoint => (1.0, 0.0),
+            StepInput::Load => (0.0, 1.0),
+        };
+        let sys = LoopSystem::assemble(
+            &self.realised,
+            &self.ctrl,
+            self.plant.delay > 0.0,
+            r_val,
+            d_val,
+            s.noise_std,
+            dt,
+        )?;
+        let stretch = 2.0 * slow.max(self.plant.delay);
+        let max_steps = step_budget(s, slow, stretch, dt)?;
+        let mut run = StepRun {
+            sys: &sys,
+            ctrl: &self.ctrl,
+            plant: &self.realised,
+            input: self.input,
+            s,
+            r_val,
+            d_val,
+            dt,
+            nd,
+            slow,
+            stretch,
+            max_steps,
+            line: DelayLine::with_capacity(max_steps.min(1 << 16) + 2),
+            m: Metrics::default(),
+        };
+        let mut out = run.integrate();
+        let stable = closed_loop_stable && !run.m.diverged;
+        out.delay_neglected = self.delay_neglected;
+        Ok(run.m.result(self.input, stable, r_val, s, dt, out))
+    }
+}
+
+/// Simulate a unit step of `input` for the loop of `c` and `g`, with the closed-loop stability
+/// verdict given (`crate::analysis::simulate` takes it from the Nyquist count).
+pub fn simulate_with_verdict(
     c: &Controller,
     g: &Plant,
     input: StepInput,
     s: &SimSettings,
+    closed_loop_stable: bool,
 ) -> Result<SimResult, SimError> {
+    StepPlan::new(c, g, input, s)?.run(closed_loop_stable)
+}
+
+fn check_settings(g: &Plant, s: &SimSettings) -> Result<(), SimError> {
     if let Some(dt) = s.dt {
         if !(dt > 0.0 && dt.is_finite()) {
             return Err(SimError::Invalid {
@@ -383,142 +513,19 @@ pub fn simulate(
             })?;
         }
     }
-    if g.delay > 0.0 && s.dt.is_none() {
-        // a delay far below the loop's other time scales would force its own length as the step
-        let (fast_other, _) = time_scales_with(c, g, input, false);
-        if g.delay < TINY_DELAY * fast_other {
-            if let Ok(g2) = Plant::rational(g.tf.clone()) {
-                let mut r = simulate(c, &g2, input, s)?;
-                r.delay_neglected = true;
-                return Ok(r);
-            }
-        }
-    }
-    let ctrl = controller_ss(c)?;
-    let plant = StateSpace::from_tf(&g.tf).ok_or(SimError::ImproperController)?;
-    if ctrl.limits.is_some() && g.delay == 0.0 {
-        return Err(SimError::LimitsNeedDelay);
-    }
-    // Nyquist stability first: an unstable loop is reported, not integrated to overflow.
-    let lp = OpenLoop {
-        tf: c.feedback_tf().mul(&g.tf),
-        delay: g.delay,
-    };
-    let nyquist_stable = match closed_loop_rhp(&lp) {
-        Ok(z) => z == Some(0),
-        Err(AnalysisError::Inconclusive { .. }) => false,
-        Err(e) => return Err(e.into()),
-    };
-    let (fast, slow) = time_scales(c, g, input);
-    let mut dt =
-        s.dt.unwrap_or_else(|| (fast / STEPS_PER_FAST).max(slow / 20000.0));
-    let mut nd = 0usize;
-    if g.delay > 0.0 {
-        nd = (g.delay / dt).ceil().max(1.0) as usize;
-        dt = g.delay / nd as f64;
-    }
-    let np = plant.order();
-    let nc = ctrl.ac.nrows();
-    let n = np + nc;
-    let (r_val, d_val) = match input {
-        StepInput::Setpoint => (1.0, 0.0),
-        StepInput::Load => (0.0, 1.0),
-    };
-    // augmented system z = [xp; xc]
-    let mut a = DMatrix::<f64>::zeros(n, n);
-    a.view_mut((0, 0), (np, np)).copy_from(&plant.a);
-    a.view_mut((np, np), (nc, nc)).copy_from(&ctrl.ac);
-    // controller sees y = cp xp + dp w (+ noise)
-    let cp = plant.c.clone();
-    let dp = plant.d;
-    for i in 0..nc {
-        for j in 0..np {
-            a[(np + i, j)] += ctrl.by[i] * cp[j];
-        }
-    }
-    // inputs v = [w, r, noise, antiwindup]
-    let m = 4;
-    let mut b = DMatrix::<f64>::zeros(n, m);
-    for i in 0..np {
-        b[(i, 0)] = plant.b[i];
-    }
-    for i in 0..nc {
-        b[(np + i, 0)] = ctrl.by[i] * dp;
-        b[(np + i, 1)] = ctrl.br[i];
-        b[(np + i, 2)] = ctrl.by[i];
-    }
-    if let Some(k) = ctrl.integrator {
-        b[(np + k, 3)] = 1.0;
-    }
-    let delayed = g.delay > 0.0;
-    // delay-free: close the loop algebraically, w = u + d, inputs [d, r, noise, -]
-    let den_alg = 1.0 - ctrl.dy * dp;
-    let (a_run, b_run) = if delayed {
-        (a.clone(), b.clone())
-    } else {
-        if den_alg.abs() < 1e-12 {
-            return Err(SimError::IllPosed);
-        }
-        let mut kz = DVector::<f64>::zeros(n);
-        for j in 0..np {
-            kz[j] = ctrl.dy * cp[j] / den_alg;
-        }
-        for j in 0..nc {
-            kz[np + j] = ctrl.cc[j] / den_alg;
-        }
-        let (kr, kn, kd) = (ctrl.dr / den_alg, ctrl.dy / den_alg, 1.0 / den_alg);
-        let mut acl = a.clone();
-        let mut bcl = DMatrix::<f64>::zeros(n, m);
-        for i in 0..n {
-            for j in 0..n {
-                acl[(i, j)] += b[(i, 0)] * kz[j];
-            }
-            bcl[(i, 0)] = b[(i, 0)] * kd;
-            bcl[(i, 1)] = b[(i, 1)] + b[(i, 0)] * kr;
-            bcl[(i, 2)] = b[(i, 2)] + b[(i, 0)] * kn;
-        }
-        (acl, bcl)
-    };
-    // only the input columns this run uses (the matrix exponential grows with them)
-    let used: Vec<usize> = (0..m)
-        .filter(|&j| match j {
-            0 => delayed || d_val != 0.0,
-            1 => r_val != 0.0,
-            2 => s.noise_std > 0.0,
-            _ => delayed && ctrl.limits.is_some(),
-        })
-        .collect();
-    let b_used = DMatrix::from_fn(n, used.len().max(1), |i, j| {
-        used.get(j).map_or(0.0, |&c| b_run[(i, c)])
-    });
-    let full = Flat::new(&discretize::cubic_hold(&a_run, &b_used, dt));
-    // the error at mid-step comes from the cubic Hermite interpolant of e (values and slopes at the
-    // step ends); only a delay-free biproper loop needs the half-step propagation instead
-    let use_half = !delayed && dp != 0.0;
-    let half = if use_half {
-        Some(Flat::new(&discretize::cubic_hold(
-            &a_run,
-            &b_used,
-            0.5 * dt,
-        )))
-    } else {
-        None
-    };
-    // y' = cpa_run . z + sum cpb_run[jj] v[used[jj]] + dp w'
-    let cpa_run: Vec<f64> = (0..n)
-        .map(|j| (0..np).map(|i| cp[i] * a_run[(i, j)]).sum())
-        .collect();
-    let cpb_run: Vec<f64> = (0..b_used.ncols())
-        .map(|jj| (0..np).map(|i| cp[i] * b_used[(i, jj)]).sum())
-        .collect();
-    let stretch = 2.0 * slow.max(g.delay);
-    let max_steps: usize = match s.horizon {
+    Ok(())
+}
+
+/// The number of steps: the fixed horizon's, or a cap for running until settled (a step too
+/// small to ever see the quiet stretch is an error).
+fn step_budget(s: &SimSettings, slow: f64, stretch: f64, dt: f64) -> Result<usize, SimError> {
+    match s.horizon {
         Some(h) => crate::limits::check_samples((h / dt).round().max(1.0)).map_err(|e| {
             SimError::TooLarge {
                 what: format!("horizon {h} s at dt = {dt}"),
                 limit: e,
             }
-        })?,
+        }),
         None => {
             let cap = crate::limits::max_samples().min(4_000_000);
             // settling is declared after a quiet stretch: a step too small to reach it is an error
@@ -531,286 +538,574 @@ pub fn simulate(
                     max: cap,
                 });
             }
-            ((2000.0 * slow / dt).min(cap as f64) as usize).max(1000)
+            Ok(((2000.0 * slow / dt).min(cap as f64) as usize).max(1000))
         }
-    };
-    let mut noise = Noise::new(s.seed);
-    let mut z = DVector::<f64>::zeros(n);
-    // delay line: u and du/dt at the samples, left and right limits
-    let cap = max_steps.min(1 << 16) + 2;
-    let (mut u_minus, mut u_plus, mut du_minus, mut du_plus): (
-        Vec<f64>,
-        Vec<f64>,
-        Vec<f64>,
-        Vec<f64>,
-    ) = (
-        Vec::with_capacity(cap),
-        Vec::with_capacity(cap),
-        Vec::with_capacity(cap),
-        Vec::with_capacity(cap),
-    );
-    let mut trace = Trace::default();
-    let (mut ise, mut iae, mut itae, mut tv, mut tise) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    let mut rise90: Option<f64> = None;
-    let mut peak_e: f64 = 0.0;
-    let mut y_max = f64::NEG_INFINITY;
-    let mut prev_e: Option<f64> = None;
-    let mut prev_u: Option<f64> = None;
-    let mut last_violation = 0.0;
-    // the last instant the error leaves the 2 % band (located inside the step), and whether the
-    // latest sample is inside it
-    let mut last_outside_band = 0.0;
-    let mut end_inside = false;
-    let mut settled = false;
-    let mut diverged = false;
-    let mut n_prev = 0.0;
-    let mut prev_slope_e = 0.0;
-    let mut k = 0usize;
-    let mut t_end;
-    let d_at = |i: isize, left: bool| -> f64 {
-        if i < 0 || (i == 0 && left) {
-            0.0
-        } else {
-            d_val
-        }
-    };
-    let line = |v: &Vec<f64>, i: isize| if i >= 0 { v[i as usize] } else { 0.0 };
-    // controller output and its time derivative, from precomputed row vectors (no allocation)
-    let cpa = plant.a.transpose() * &cp;
-    let cpb = cp.dot(&plant.b);
-    let cca = ctrl.ac.transpose() * &ctrl.cc;
-    let (ccbr, ccby) = (ctrl.cc.dot(&ctrl.br), ctrl.cc.dot(&ctrl.by));
-    let ctrl_out = |z: &DVector<f64>, w: f64, dw: f64, r: f64, nz: f64| -> (f64, f64, f64) {
-        let xp = z.rows(0, np);
-        let xc = z.rows(np, nc);
-        let y = cp.dot(&xp) + dp * w;
-        let v = ctrl.cc.dot(&xc) + ctrl.dr * r + ctrl.dy * (y + nz);
-        let dy_dt = cpa.dot(&xp) + cpb * w + dp * dw;
-        let dv = cca.dot(&xc) + ccbr * r + ccby * (y + nz) + ctrl.dy * dy_dt;
-        (y, v, dv)
-    };
-    let mut z_mid = DVector::<f64>::zeros(n);
-    let mut z_next = DVector::<f64>::zeros(n);
-    loop {
-        let t = k as f64 * dt;
-        let nk = if s.noise_std > 0.0 {
-            s.noise_std * noise.gaussian()
-        } else {
-            0.0
-        };
-        let (w_plus, dw_plus, y, u_p, aw) = if delayed {
-            let idx = k as isize - nd as isize;
-            let w_plus = line(&u_plus, idx) + d_at(idx, false);
-            let dw_plus = line(&du_plus, idx);
-            let (y, v, dv) = ctrl_out(&z, w_plus, dw_plus, r_val, nk);
-            let (u, du, aw) = match ctrl.limits {
-                Some((lo, hi)) if v < lo || v > hi => {
-                    let u = v.clamp(lo, hi);
-                    (u, 0.0, (u - v) / ctrl.tt)
-                }
-                _ => (v, dv, 0.0),
-            };
-            // left limits: previous set point and noise sample, left-limit plant input
-            // left limits differ from the right ones only where an input jumps: the set point at
-            // t = 0, the delayed jumps of u and d (idx = 0), every noise sample
-            let (u_m, du_m) = if k == 0 || idx == 0 || s.noise_std > 0.0 {
-                let r_prev = if k == 0 { 0.0 } else { r_val };
-                let w_minus = line(&u_minus, idx) + d_at(idx, true);
-                let dw_minus = line(&du_minus, idx);
-                let (_, v_m, dv_m) = ctrl_out(&z, w_minus, dw_minus, r_prev, n_prev);
-                match ctrl.limits {
-                    Some((lo, hi)) if v_m < lo || v_m > hi => (v_m.clamp(lo, hi), 0.0),
-                    _ => (v_m, dv_m),
-                }
-            } else {
-                (u, du)
-            };
-            u_plus.push(u);
-            du_plus.push(du);
-            u_minus.push(u_m);
-            du_minus.push(du_m);
-            (w_plus, dw_plus, y, u, aw)
-        } else {
-            let xp = z.rows(0, np);
-            let xc = z.rows(np, nc);
-            let w = (ctrl.cc.dot(&xc) + ctrl.dr * r_val + ctrl.dy * (cp.dot(&xp) + nk) + d_val)
-                / den_alg;
-            (w, 0.0, cp.dot(&xp) + dp * w, w - d_val, 0.0)
-        };
-        let e = r_val - y;
-        if !e.is_finite() || y.abs() > 1e8 {
-            diverged = true;
-            t_end = t;
-            break;
-        }
-        if s.record {
-            trace.t.push(t);
-            trace.r.push(r_val);
-            trace.d.push(d_val);
-            trace.u.push(u_p);
-            trace.y.push(y);
-        }
-        match prev_u {
-            Some(pu) => tv += (u_p - pu).abs(),
-            None => tv += u_p.abs(),
-        }
-        peak_e = peak_e.max(e.abs());
-        y_max = y_max.max(y);
-        if input == StepInput::Setpoint && rise90.is_none() && y >= 0.9 * r_val {
-            rise90 = Some(t);
-        }
-        let slope = prev_e.map(|pe| (e - pe).abs() / dt).unwrap_or(0.0);
-        if e.abs() > 1e-4 * peak_e || slope * slow > 1e-4 * peak_e {
-            last_violation = t;
-        }
-        let outside = match input {
-            StepInput::Setpoint => (y - r_val).abs() > 0.02,
-            StepInput::Load => e.abs() > 0.02 * peak_e,
-        };
-        let band = match input {
-            StepInput::Setpoint => 0.02,
-            StepInput::Load => 0.02 * peak_e,
-        };
-        end_inside = !outside;
-        prev_e = Some(e);
-        prev_u = Some(u_p);
-        t_end = t;
-        if (s.horizon.is_none() && t - last_violation >= stretch && t > stretch) || k >= max_steps {
-            settled = s.horizon.is_none() && t - last_violation >= stretch;
-            if settled {
-                // the remaining exponential tail e(t) = e exp(-(t' - t)/tau), tau from the slope
-                let de = (e - prev_slope_e) / dt;
-                if e * de < 0.0 {
-                    let tau = (e / de).abs().min(10.0 * slow);
-                    ise += 0.5 * e * e * tau;
-                    tise += 0.5 * e * e * tau * t.powi(s.tise_power as i32);
-                    iae += e.abs() * tau;
-                    itae += e.abs() * tau * (t + tau);
-                }
+    }
+}
+
+/// The loop as one linear system `z' = A z + B v`, `z = [xp; xc]`, inputs
+/// `v = [w, r, noise, antiwindup]` (`w` the delayed plant input; delay-free loops are closed
+/// algebraically, `w = u + d`, inputs `[d, r, noise, -]`), with its exact propagation over a step.
+struct LoopSystem {
+    np: usize,
+    nc: usize,
+    n: usize,
+    delayed: bool,
+    /// `1 - D_c,y D_p`, the algebraic loop of a delay-free biproper loop
+    den_alg: f64,
+    /// the input columns this run uses (the matrix exponential grows with them)
+    used: Vec<usize>,
+    full: Flat,
+    /// the half-step propagation, for a delay-free biproper loop's mid-step error
+    half: Option<Flat>,
+    /// `y' = cpa_run . z + sum cpb_run[jj] v[used[jj]] + dp w'`
+    cpa_run: Vec<f64>,
+    cpb_run: Vec<f64>,
+    /// row vectors of the plant output's and controller output's time derivatives
+    cpa: DVector<f64>,
+    cpb: f64,
+    cca: DVector<f64>,
+    ccbr: f64,
+    ccby: f64,
+}
+
+impl LoopSystem {
+    fn assemble(
+        plant: &StateSpace,
+        ctrl: &CtrlSs,
+        delayed: bool,
+        r_val: f64,
+        d_val: f64,
+        noise_std: f64,
+        dt: f64,
+    ) -> Result<LoopSystem, SimError> {
+        let np = plant.order();
+        let nc = ctrl.ac.nrows();
+        let n = np + nc;
+        let mut a = DMatrix::<f64>::zeros(n, n);
+        a.view_mut((0, 0), (np, np)).copy_from(&plant.a);
+        a.view_mut((np, np), (nc, nc)).copy_from(&ctrl.ac);
+        // controller sees y = cp xp + dp w (+ noise)
+        let cp = &plant.c;
+        let dp = plant.d;
+        for i in 0..nc {
+            for j in 0..np {
+                a[(np + i, j)] += ctrl.by[i] * cp[j];
             }
-            break;
         }
-        prev_slope_e = e;
-        // propagate one step (and to its midpoint, for Simpson's rule)
-        let (coef, v0) = if delayed {
-            let idx1 = k as isize + 1 - nd as isize;
-            let p1 = line(&u_minus, idx1) + d_at(idx1, true);
-            let m1 = line(&du_minus, idx1);
-            (
-                discretize::hermite(w_plus, dw_plus, p1, m1, dt),
-                [0.0, r_val, nk, aw],
-            )
-        } else {
-            ([0.0; 4], [d_val, r_val, nk, 0.0])
-        };
-        let step = |h: &Flat, out: &mut DVector<f64>| {
-            let zs = z.as_slice();
-            let o = out.as_mut_slice();
-            for (i, oi) in o.iter_mut().enumerate() {
-                let row = &h.phi[i * n..(i + 1) * n];
-                let mut acc = 0.0;
-                for (a, b) in row.iter().zip(zs) {
-                    acc += a * b;
-                }
-                for j in 0..4 {
-                    acc += coef[j] * h.gw[j][i];
-                }
-                for (jj, &j) in used.iter().enumerate() {
-                    acc += v0[j] * h.g0[jj][i];
-                }
-                *oi = acc;
-            }
-        };
-        step(&full, &mut z_next);
-        let w_at = |zz: &DVector<f64>, sgm: f64| -> f64 {
-            if delayed {
-                coef[0] + sgm * (coef[1] + sgm * (coef[2] + sgm * coef[3]))
-            } else {
-                let xp = zz.rows(0, np);
-                let xc = zz.rows(np, nc);
-                (ctrl.cc.dot(&xc) + ctrl.dr * r_val + ctrl.dy * (cp.dot(&xp) + nk) + d_val)
-                    / den_alg
-            }
-        };
-        let e_end = r_val - (cp.dot(&z_next.rows(0, np)) + dp * w_at(&z_next, dt));
-        let e_mid = if let Some(h) = &half {
-            step(h, &mut z_mid);
-            r_val - (cp.dot(&z_mid.rows(0, np)) + dp * w_at(&z_mid, 0.5 * dt))
-        } else {
-            let ydot = |zz: &DVector<f64>, w: f64, wdot: f64| -> f64 {
-                let mut v = v0;
-                if delayed {
-                    v[0] = w;
-                }
-                let mut acc: f64 = cpa_run.iter().zip(zz.iter()).map(|(a, b)| a * b).sum();
-                for (jj, &j) in used.iter().enumerate() {
-                    acc += cpb_run[jj] * v[j];
-                }
-                acc + dp * wdot
-            };
-            let (w1, wd1) = (
-                w_at(&z_next, dt),
-                coef[1] + dt * (2.0 * coef[2] + 3.0 * dt * coef[3]),
-            );
-            let d0 = -ydot(&z, coef[0], coef[1]);
-            let d1 = -ydot(&z_next, w1, wd1);
-            0.5 * (e + e_end) + dt * (d0 - d1) / 8.0
-        };
-        if !end_inside && e_end.abs() <= band {
-            last_outside_band = t + band_exit(e, e_mid, e_end, band, dt);
+        let m = 4;
+        let mut b = DMatrix::<f64>::zeros(n, m);
+        for i in 0..np {
+            b[(i, 0)] = plant.b[i];
         }
-        ise += dt / 6.0 * (e * e + 4.0 * e_mid * e_mid + e_end * e_end);
-        if s.tise_power > 0 {
-            let kp = s.tise_power as i32;
-            tise += dt / 6.0
+        for i in 0..nc {
+            b[(np + i, 0)] = ctrl.by[i] * dp;
+            b[(np + i, 1)] = ctrl.br[i];
+            b[(np + i, 2)] = ctrl.by[i];
+        }
+        if let Some(k) = ctrl.integrator {
+            b[(np + k, 3)] = 1.0;
+        }
+        let den_alg = 1.0 - ctrl.dy * dp;
+        let (a_run, b_run) = if delayed {
+            (a, b)
+        } else {
+            if den_alg.abs() < 1e-12 {
+                return Err(SimError::IllPosed);
+            }
+            let mut kz = DVector::<f64>::zeros(n);
+            for j in 0..np {
+                kz[j] = ctrl.dy * cp[j] / den_alg;
+            }
+            for j in 0..nc {
+                kz[np + j] = ctrl.cc[j] / den_alg;
+            }
+            let (kr, kn, kd) = (ctrl.dr / den_alg, ctrl.dy / den_alg, 1.0 / den_alg);
+            let mut acl = a.clone();
+            let mut bcl = DMatrix::<f64>::zeros(n, m);
+            for i in 0..n {
+                for j in 0..n {
+                    acl[(i, j)] += b[(i, 0)] * kz[j];
+                }
+                bcl[(i, 0)] = b[(i, 0)] * kd;
+                bcl[(i, 1)] = b[(i, 1)] + b[(i, 0)] * kr;
+                bcl[(i, 2)] = b[(i, 2)] + b[(i, 0)] * kn;
+            }
+            (acl, bcl)
+        };
+        let used: Vec<usize> = (0..m)
+            .filter(|&j| match j {
+                0 => delayed || d_val != 0.0,
+                1 => r_val != 0.0,
+                2 => noise_std > 0.0,
+                _ => delayed && ctrl.limits.is_some(),
+            })
+            .collect();
+        let b_used = DMatrix::from_fn(n, used.len().max(1), |i, j| {
+            used.get(j).map_or(0.0, |&c| b_run[(i, c)])
+        });
+        let full = Flat::new(&discretize::cubic_hold(&a_run, &b_used, dt));
+        // the error at mid-step comes from the cubic Hermite interpolant of e (values and slopes
+        // at the step ends); only a delay-free biproper loop needs the half-step propagation
+        let half = if !delayed && dp != 0.0 {
+            Some(Flat::new(&discretize::cubic_hold(
+                &a_run,
+                &b_used,
+                0.5 * dt,
+            )))
+        } else {
+            None
+        };
+        let cpa_run: Vec<f64> = (0..n)
+            .map(|j| (0..np).map(|i| cp[i] * a_run[(i, j)]).sum())
+            .collect();
+        let cpb_run: Vec<f64> = (0..b_used.ncols())
+            .map(|jj| (0..np).map(|i| cp[i] * b_used[(i, jj)]).sum())
+            .collect();
+        Ok(LoopSystem {
+            np,
+            nc,
+            n,
+            delayed,
+            den_alg,
+            used,
+            full,
+            half,
+            cpa_run,
+            cpb_run,
+            cpa: plant.a.transpose() * cp,
+            cpb: cp.dot(&plant.b),
+            cca: ctrl.ac.transpose() * &ctrl.cc,
+            ccbr: ctrl.cc.dot(&ctrl.br),
+            ccby: ctrl.cc.dot(&ctrl.by),
+        })
+    }
+
+    /// One step of `h` from `z` with the input polynomial `coef` (delayed loops) and the held
+    /// inputs `v0`.
+    fn step(
+        &self,
+        h: &Flat,
+        z: &DVector<f64>,
+        coef: &[f64; 4],
+        v0: &[f64; 4],
+        out: &mut DVector<f64>,
+    ) {
+        let n = self.n;
+        let zs = z.as_slice();
+        let o = out.as_mut_slice();
+        for (i, oi) in o.iter_mut().enumerate() {
+            let row = &h.phi[i * n..(i + 1) * n];
+            let mut acc = 0.0;
+            for (a, b) in row.iter().zip(zs) {
+                acc += a * b;
+            }
+            for j in 0..4 {
+                acc += coef[j] * h.gw[j][i];
+            }
+            for (jj, &j) in self.used.iter().enumerate() {
+                acc += v0[j] * h.g0[jj][i];
+            }
+            *oi = acc;
+        }
+    }
+}
+
+/// The delay line: the controller output `u` and `du/dt` at the samples, left and right limits.
+struct DelayLine {
+    u_minus: Vec<f64>,
+    u_plus: Vec<f64>,
+    du_minus: Vec<f64>,
+    du_plus: Vec<f64>,
+}
+
+impl DelayLine {
+    fn with_capacity(cap: usize) -> DelayLine {
+        DelayLine {
+            u_minus: Vec::with_capacity(cap),
+            u_plus: Vec::with_capacity(cap),
+            du_minus: Vec::with_capacity(cap),
+            du_plus: Vec::with_capacity(cap),
+        }
+    }
+}
+
+/// The value of a delay-line column at sample `i` (zero before the start).
+fn at(v: &[f64], i: isize) -> f64 {
+    if i >= 0 {
+        v[i as usize]
+    } else {
+        0.0
+    }
+}
+
+/// The running metrics of a step response.
+#[derive(Default)]
+struct Metrics {
+    ise: f64,
+    iae: f64,
+    itae: f64,
+    tv: f64,
+    tise: f64,
+    rise90: Option<f64>,
+    peak_e: f64,
+    y_max: Option<f64>,
+    prev_e: Option<f64>,
+    prev_u: Option<f64>,
+    last_violation: f64,
+    /// the last instant the error leaves the 2 % band (located inside the step)
+    last_outside_band: f64,
+    /// whether the latest sample is inside the band
+    end_inside: bool,
+    settled: bool,
+    diverged: bool,
+    trace: Trace,
+}
+
+impl Metrics {
+    /// Simpson's rule over one step for the error integrals (exact across a sign change of e
+    /// for IAE and ITAE).
+    fn add_step(&mut self, t: f64, dt: f64, e: f64, e_mid: f64, e_end: f64, tise_power: u32) {
+        self.ise += dt / 6.0 * (e * e + 4.0 * e_mid * e_mid + e_end * e_end);
+        if tise_power > 0 {
+            let kp = tise_power as i32;
+            self.tise += dt / 6.0
                 * (t.powi(kp) * e * e
                     + 4.0 * (t + 0.5 * dt).powi(kp) * e_mid * e_mid
                     + (t + dt).powi(kp) * e_end * e_end);
         }
         if e * e_mid >= 0.0 && e_mid * e_end >= 0.0 {
-            iae += dt / 6.0 * (e.abs() + 4.0 * e_mid.abs() + e_end.abs());
-            itae += dt / 6.0
+            self.iae += dt / 6.0 * (e.abs() + 4.0 * e_mid.abs() + e_end.abs());
+            self.itae += dt / 6.0
                 * (t * e.abs() + 4.0 * (t + 0.5 * dt) * e_mid.abs() + (t + dt) * e_end.abs());
         } else {
             let hh = 0.5 * dt;
-            iae += abs_integral(e, e_mid, hh) + abs_integral(e_mid, e_end, hh);
-            itae += t_abs_integral(t, e, e_mid, hh) + t_abs_integral(t + hh, e_mid, e_end, hh);
+            self.iae += abs_integral(e, e_mid, hh) + abs_integral(e_mid, e_end, hh);
+            self.itae += t_abs_integral(t, e, e_mid, hh) + t_abs_integral(t + hh, e_mid, e_end, hh);
         }
-        std::mem::swap(&mut z, &mut z_next);
-        n_prev = nk;
-        k += 1;
     }
-    if s.horizon.is_some() {
-        settled = t_end - last_violation >= stretch;
+
+    /// The remaining exponential tail `e(t) = e exp(-(t' - t)/tau)` of a settled response, `tau`
+    /// from the last slope.
+    fn add_tail(&mut self, t: f64, e: f64, e_before: f64, dt: f64, slow: f64, tise_power: u32) {
+        let de = (e - e_before) / dt;
+        if e * de < 0.0 {
+            let tau = (e / de).abs().min(10.0 * slow);
+            self.ise += 0.5 * e * e * tau;
+            self.tise += 0.5 * e * e * tau * t.powi(tise_power as i32);
+            self.iae += e.abs() * tau;
+            self.itae += e.abs() * tau * (t + tau);
+        }
     }
-    let stable = nyquist_stable && !diverged;
-    let ok = |x: f64| if stable { Some(x) } else { None };
-    Ok(SimResult {
-        input,
-        stable,
-        settled: settled && stable,
-        ise: ok(ise),
-        iae: ok(iae),
-        itae: ok(itae),
-        overshoot: if input == StepInput::Setpoint {
-            ok(((y_max - r_val) / r_val).max(0.0))
+
+    fn result(
+        &mut self,
+        input: StepInput,
+        stable: bool,
+        r_val: f64,
+        s: &SimSettings,
+        dt: f64,
+        horizon: EndOfRun,
+    ) -> SimResult {
+        let ok = |x: f64| if stable { Some(x) } else { None };
+        let y_max = self.y_max.unwrap_or(f64::NEG_INFINITY);
+        SimResult {
+            input,
+            stable,
+            settled: self.settled && stable,
+            ise: ok(self.ise),
+            iae: ok(self.iae),
+            itae: ok(self.itae),
+            overshoot: if input == StepInput::Setpoint {
+                ok(((y_max - r_val) / r_val).max(0.0))
+            } else {
+                None
+            },
+            peak_abs_error: ok(self.peak_e),
+            settling_time: if stable && (self.settled || self.end_inside) {
+                Some(self.last_outside_band)
+            } else {
+                None
+            },
+            total_variation: ok(self.tv),
+            tise: if s.tise_power > 0 {
+                ok(self.tise)
+            } else {
+                None
+            },
+            rise_time_90: if stable { self.rise90 } else { None },
+            horizon: horizon.t_end,
+            dt,
+            delay_neglected: horizon.delay_neglected,
+            trace: if s.record {
+                Some(std::mem::take(&mut self.trace))
+            } else {
+                None
+            },
+        }
+    }
+}
+
+/// Where a run ended.
+struct EndOfRun {
+    t_end: f64,
+    delay_neglected: bool,
+}
+
+/// The stepping of one step simulation.
+struct StepRun<'p> {
+    sys: &'p LoopSystem,
+    ctrl: &'p CtrlSs,
+    plant: &'p StateSpace,
+    input: StepInput,
+    s: &'p SimSettings,
+    r_val: f64,
+    d_val: f64,
+    dt: f64,
+    nd: usize,
+    slow: f64,
+    stretch: f64,
+    max_steps: usize,
+    line: DelayLine,
+    m: Metrics,
+}
+
+/// The loop's signals at a sample: the delayed plant input `w` (right limit) and its slope, the
+/// output, the plant input `u` and the anti-windup signal.
+struct Sample {
+    w_plus: f64,
+    dw_plus: f64,
+    y: f64,
+    u: f64,
+    aw: f64,
+}
+
+impl StepRun<'_> {
+    /// The load step at the plant input after the delay line: zero before `t = 0+`.
+    fn d_at(&self, i: isize, left: bool) -> f64 {
+        if i < 0 || (i == 0 && left) {
+            0.0
         } else {
-            None
-        },
-        peak_abs_error: ok(peak_e),
-        settling_time: if stable && (settled || end_inside) {
-            Some(last_outside_band)
+            self.d_val
+        }
+    }
+
+    /// Plant output, controller output and its time derivative at state `z` with plant input
+    /// `w` (slope `dw`), set point `r` and noise sample `nz`.
+    fn ctrl_out(&self, z: &DVector<f64>, w: f64, dw: f64, r: f64, nz: f64) -> (f64, f64, f64) {
+        let (sys, ctrl) = (self.sys, self.ctrl);
+        let xp = z.rows(0, sys.np);
+        let xc = z.rows(sys.np, sys.nc);
+        let y = self.plant.c.dot(&xp) + self.plant.d * w;
+        let v = ctrl.cc.dot(&xc) + ctrl.dr * r + ctrl.dy * (y + nz);
+        let dy_dt = sys.cpa.dot(&xp) + sys.cpb * w + self.plant.d * dw;
+        let dv = sys.cca.dot(&xc) + sys.ccbr * r + sys.ccby * (y + nz) + ctrl.dy * dy_dt;
+        (y, v, dv)
+    }
+
+    /// The delay-free loop's plant input `w = u + d`, solved from the algebraic loop.
+    fn w_algebraic(&self, z: &DVector<f64>, nk: f64) -> f64 {
+        let (sys, ctrl) = (self.sys, self.ctrl);
+        let xp = z.rows(0, sys.np);
+        let xc = z.rows(sys.np, sys.nc);
+        (ctrl.cc.dot(&xc)
+            + ctrl.dr * self.r_val
+            + ctrl.dy * (self.plant.c.dot(&xp) + nk)
+            + self.d_val)
+            / sys.den_alg
+    }
+
+    /// The signals at sample `k` (state `z`, noise `nk`, the previous noise sample `n_prev`); a
+    /// delayed loop also pushes the controller output onto the delay line.
+    fn sample(&mut self, k: usize, z: &DVector<f64>, nk: f64, n_prev: f64) -> Sample {
+        if !self.sys.delayed {
+            let w = self.w_algebraic(z, nk);
+            let y = self.plant.c.dot(&z.rows(0, self.sys.np)) + self.plant.d * w;
+            return Sample {
+                w_plus: w,
+                dw_plus: 0.0,
+                y,
+                u: w - self.d_val,
+                aw: 0.0,
+            };
+        }
+        let idx = k as isize - self.nd as isize;
+        let w_plus = at(&self.line.u_plus, idx) + self.d_at(idx, false);
+        let dw_plus = at(&self.line.du_plus, idx);
+        let (y, v, dv) = self.ctrl_out(z, w_plus, dw_plus, self.r_val, nk);
+        let (u, du, aw) = match self.ctrl.limits {
+            Some((lo, hi)) if v < lo || v > hi => {
+                let u = v.clamp(lo, hi);
+                (u, 0.0, (u - v) / self.ctrl.tt)
+            }
+            _ => (v, dv, 0.0),
+        };
+        // left limits differ from the right ones only where an input jumps: the set point at
+        // t = 0, the delayed jumps of u and d (idx = 0), every noise sample
+        let (u_m, du_m) = if k == 0 || idx == 0 || self.s.noise_std > 0.0 {
+            let r_prev = if k == 0 { 0.0 } else { self.r_val };
+            let w_minus = at(&self.line.u_minus, idx) + self.d_at(idx, true);
+            let dw_minus = at(&self.line.du_minus, idx);
+            let (_, v_m, dv_m) = self.ctrl_out(z, w_minus, dw_minus, r_prev, n_prev);
+            match self.ctrl.limits {
+                Some((lo, hi)) if v_m < lo || v_m > hi => (v_m.clamp(lo, hi), 0.0),
+                _ => (v_m, dv_m),
+            }
         } else {
-            None
-        },
-        total_variation: ok(tv),
-        tise: if s.tise_power > 0 { ok(tise) } else { None },
-        rise_time_90: if stable { rise90 } else { None },
-        horizon: t_end,
-        dt,
-        delay_neglected: false,
-        trace: if s.record { Some(trace) } else { None },
-    })
+            (u, du)
+        };
+        self.line.u_plus.push(u);
+        self.line.du_plus.push(du);
+        self.line.u_minus.push(u_m);
+        self.line.du_minus.push(du_m);
+        Sample {
+            w_plus,
+            dw_plus,
+            y,
+            u,
+            aw,
+        }
+    }
+
+    /// Record the sample and update the running metrics; true when the run ends here.
+    fn observe(&mut self, t: f64, k: usize, e: f64, y: f64, u_p: f64, e_before: f64) -> bool {
+        let (s, r_val, dt) = (self.s, self.r_val, self.dt);
+        if s.record {
+            let tr = &mut self.m.trace;
+            tr.t.push(t);
+            tr.r.push(r_val);
+            tr.d.push(self.d_val);
+            tr.u.push(u_p);
+            tr.y.push(y);
+        }
+        let m = &mut self.m;
+        match m.prev_u {
+            Some(pu) => m.tv += (u_p - pu).abs(),
+            None => m.tv += u_p.abs(),
+        }
+        m.peak_e = m.peak_e.max(e.abs());
+        m.y_max = Some(m.y_max.map_or(y, |v: f64| v.max(y)));
+        if self.input == StepInput::Setpoint && m.rise90.is_none() && y >= 0.9 * r_val {
+            m.rise90 = Some(t);
+        }
+        let slope = m.prev_e.map(|pe| (e - pe).abs() / dt).unwrap_or(0.0);
+        if e.abs() > 1e-4 * m.peak_e || slope * self.slow > 1e-4 * m.peak_e {
+            m.last_violation = t;
+        }
+        let outside = match self.input {
+            StepInput::Setpoint => (y - r_val).abs() > 0.02,
+            StepInput::Load => e.abs() > 0.02 * m.peak_e,
+        };
+        m.end_inside = !outside;
+        m.prev_e = Some(e);
+        m.prev_u = Some(u_p);
+        let quiet = t - m.last_violation >= self.stretch;
+        if (s.horizon.is_none() && quiet && t > self.stretch) || k >= self.max_steps {
+            m.settled = s.horizon.is_none() && quiet;
+            if m.settled {
+                m.add_tail(t, e, e_before, dt, self.slow, s.tise_power);
+            }
+            return true;
+        }
+        false
+    }
+
+    /// Step until settled, the horizon or divergence.
+    fn integrate(&mut self) -> EndOfRun {
+        let (sys, dt, r_val) = (self.sys, self.dt, self.r_val);
+        let plant: &StateSpace = self.plant;
+        let (cp, dp) = (&plant.c, plant.d);
+        let mut noise = Noise::new(self.s.seed);
+        let mut z = DVector::<f64>::zeros(sys.n);
+        let mut z_mid = DVector::<f64>::zeros(sys.n);
+        let mut z_next = DVector::<f64>::zeros(sys.n);
+        let mut n_prev = 0.0;
+        let mut prev_slope_e = 0.0;
+        let mut k = 0usize;
+        let t_end;
+        loop {
+            let t = k as f64 * dt;
+            let nk = if self.s.noise_std > 0.0 {
+                self.s.noise_std * noise.gaussian()
+            } else {
+                0.0
+            };
+            let smp = self.sample(k, &z, nk, n_prev);
+            let e = r_val - smp.y;
+            if !e.is_finite() || smp.y.abs() > 1e8 {
+                self.m.diverged = true;
+                t_end = t;
+                break;
+            }
+            if self.observe(t, k, e, smp.y, smp.u, prev_slope_e) {
+                t_end = t;
+                break;
+            }
+            prev_slope_e = e;
+            // propagate one step (and to its midpoint, for Simpson's rule)
+            let (coef, v0) = if sys.delayed {
+                let idx1 = k as isize + 1 - self.nd as isize;
+                let p1 = at(&self.line.u_minus, idx1) + self.d_at(idx1, true);
+                let m1 = at(&self.line.du_minus, idx1);
+                (
+                    discretize::hermite(smp.w_plus, smp.dw_plus, p1, m1, dt),
+                    [0.0, r_val, nk, smp.aw],
+                )
+            } else {
+                ([0.0; 4], [self.d_val, r_val, nk, 0.0])
+            };
+            sys.step(&sys.full, &z, &coef, &v0, &mut z_next);
+            let w_at = |zz: &DVector<f64>, sgm: f64| -> f64 {
+                if sys.delayed {
+                    coef[0] + sgm * (coef[1] + sgm * (coef[2] + sgm * coef[3]))
+                } else {
+                    self.w_algebraic(zz, nk)
+                }
+            };
+            let e_end = r_val - (cp.dot(&z_next.rows(0, sys.np)) + dp * w_at(&z_next, dt));
+            let e_mid = if let Some(h) = &sys.half {
+                sys.step(h, &z, &coef, &v0, &mut z_mid);
+                r_val - (cp.dot(&z_mid.rows(0, sys.np)) + dp * w_at(&z_mid, 0.5 * dt))
+            } else {
+                let ydot = |zz: &DVector<f64>, w: f64, wdot: f64| -> f64 {
+                    let mut v = v0;
+                    if sys.delayed {
+                        v[0] = w;
+                    }
+                    let mut acc: f64 = sys.cpa_run.iter().zip(zz.iter()).map(|(a, b)| a * b).sum();
+                    for (jj, &j) in sys.used.iter().enumerate() {
+                        acc += sys.cpb_run[jj] * v[j];
+                    }
+                    acc + dp * wdot
+                };
+                let (w1, wd1) = (
+                    w_at(&z_next, dt),
+                    coef[1] + dt * (2.0 * coef[2] + 3.0 * dt * coef[3]),
+                );
+                let d0 = -ydot(&z, coef[0], coef[1]);
+                let d1 = -ydot(&z_next, w1, wd1);
+                0.5 * (e + e_end) + dt * (d0 - d1) / 8.0
+            };
+            let band = match self.input {
+                StepInput::Setpoint => 0.02,
+                StepInput::Load => 0.02 * self.m.peak_e,
+            };
+            if !self.m.end_inside && e_end.abs() <= band {
+                self.m.last_outside_band = t + band_exit(e, e_mid, e_end, band, dt);
+            }
+            self.m.add_step(t, dt, e, e_mid, e_end, self.s.tise_power);
+            std::mem::swap(&mut z, &mut z_next);
+            n_prev = nk;
+            k += 1;
+        }
+        if self.s.horizon.is_some() {
+            self.m.settled = t_end - self.m.last_violation >= self.stretch;
+        }
+        EndOfRun {
+            t_end,
+            delay_neglected: false,
+        }
+    }
 }
 
 /// Where inside a step of length `dt` the error, quadratic through `(0, e0)`, `(dt/2, em)` and

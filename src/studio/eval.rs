@@ -2,12 +2,13 @@
 //! of the loop, the unit load and set-point steps), into flat rows that every report sink reads.
 
 use super::problem::{Case, Task};
+use crate::analysis::simulate;
 use crate::analysis::{analyze_loop, analyze_plant, StepInput};
 use crate::controller::{Controller, PidForm};
 use crate::design::optimal::{design, DesignStatus};
 use crate::design::rules::{tune, TuneOutcome};
 use crate::model::Plant;
-use crate::sim::{simulate, SimSettings};
+use crate::sim::SimSettings;
 use serde::{Deserialize, Serialize};
 
 /// One row: a controller on a case (or the plant alone), with every metric.

@@ -281,7 +281,7 @@ fn delayed_loop_lists_past_every_margin() {
 #[test]
 fn settling_time_from_the_continuous_trace() {
     use loopstudio::analysis::StepInput;
-    use loopstudio::sim::{simulate, SimSettings};
+    use loopstudio::{simulate, SimSettings};
     let w = 3f64.sqrt() / 2.0;
     let e =
         |t: f64| ((-t / 2.0).exp() * ((w * t).cos() + (w * t).sin() / 3f64.sqrt())).abs() - 0.02;

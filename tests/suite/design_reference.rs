@@ -7,7 +7,7 @@ use loopstudio::controller::{Controller, Pid};
 use loopstudio::design::optimal::{design_optimal, DesignSpec, DesignStatus, DesignStructure};
 use loopstudio::design::problem::{Constraint, Criterion, Disturbance, Objective};
 use loopstudio::model::Plant;
-use loopstudio::sim::{simulate, SimSettings};
+use loopstudio::{simulate, SimSettings};
 
 fn spec(
     structure: DesignStructure,

@@ -9,7 +9,7 @@ use loopstudio::controller::Controller;
 use loopstudio::model::Plant;
 use loopstudio::process::{linearize, steady_state, Cstr, LinearProcess};
 use loopstudio::sim::engine::{simulate_loop, LoopSettings, Scenario, Schedule, Trace};
-use loopstudio::sim::{simulate, SimSettings};
+use loopstudio::{simulate, SimSettings};
 
 fn plant(e: &str) -> Plant {
     Plant::parse(e).unwrap()

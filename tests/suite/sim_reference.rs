@@ -6,7 +6,7 @@ use loopstudio::analysis::{ise_parseval, StepInput};
 use loopstudio::controller::Controller;
 use loopstudio::model::Plant;
 use loopstudio::sim::relay::{relay_test, Relay};
-use loopstudio::sim::{simulate, SimSettings};
+use loopstudio::{simulate, SimSettings};
 
 fn run(ctrl: &str, g: &str, input: StepInput) -> loopstudio::sim::SimResult {
     simulate(

@@ -253,7 +253,7 @@ fn designed_controllers_survive_their_specs() {
     use loopstudio::design::optimal::{design, DesignSpec, DesignStructure, Method};
     use loopstudio::design::problem::{Constraint, Criterion, Disturbance, Objective};
     use loopstudio::model::Plant;
-    use loopstudio::sim::{simulate, SimSettings};
+    use loopstudio::{simulate, SimSettings};
     let g = Plant::parse("exp(-0.4s)/(s-1)").unwrap();
     let mut s = DesignSpec::new(
         DesignStructure::Pid,
