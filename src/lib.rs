@@ -107,6 +107,7 @@
 pub mod analysis;
 pub mod controller;
 pub mod design;
+pub mod files;
 pub mod ident;
 pub mod limits;
 pub mod model;

@@ -145,7 +145,9 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
             shard,
         } => run_cmd(&problem, out, threads, resume, shard.as_deref()),
         Command::Merge { dirs, out } => {
-            let s = loopstudio::studio::merge(&dirs, &out)?;
+            let (p, run) = loopstudio::studio::merge(&dirs, &out)?;
+            write_run_report(&out, &p, &run)?;
+            let s = run.summary;
             errln!(
                 "merged {} cases ({} rows, {} failed) into {}",
                 s.cases,
@@ -902,11 +904,13 @@ fn run_cmd(
         resume,
         shard,
     };
-    let s = if std::io::stderr().is_terminal() {
+    let run = if std::io::stderr().is_terminal() {
         loopstudio::studio::run_observed(&p, &o, &ProgressBarObserver::new())?
     } else {
         loopstudio::studio::run(&p, &o)?
     };
+    write_run_report(&out, &p, &run)?;
+    let s = run.summary;
     errln!(
         "{}: {} cases ({} reused), {} rows, {} failed or broke a constraint, {:.2} s -> {}",
         p.name,
@@ -922,6 +926,18 @@ fn run_cmd(
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// The report of a complete run (a shard has none: `merge` writes it).
+fn write_run_report(
+    out: &std::path::Path,
+    p: &loopstudio::studio::problem::Problem,
+    run: &loopstudio::studio::RunOutput,
+) -> Result<()> {
+    if run.report_due {
+        loopstudio::report::write_report(out, p, &run.results, &run.curves, &run.manifest)?;
+    }
+    Ok(())
 }
 
 /// `run` on a scenario problem (a `[process]` table): every controller through the scenario.

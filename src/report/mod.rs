@@ -15,10 +15,8 @@ pub mod table;
 pub(crate) use html::html_escape;
 pub use html::index_html;
 
-use crate::analysis::simulate;
-use crate::analysis::{OpenLoop, StepInput};
-use crate::sim::SimSettings;
-use crate::studio::eval::{case_controllers, CaseResult, Row};
+use crate::studio::curves::CaseCurves;
+use crate::studio::eval::{CaseResult, Row};
 use crate::studio::problem::{Problem, TableLayout};
 use charts::{write_line_chart, LineChart};
 use std::fmt::Write as _;
@@ -28,7 +26,9 @@ use std::path::Path;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ReportError {
-    #[error("cannot write {path}: {source}")]
+    #[error(transparent)]
+    Write(#[from] crate::files::WriteError),
+    #[error("cannot make {path}: {source}")]
     Io {
         path: String,
         source: std::io::Error,
@@ -37,26 +37,7 @@ pub enum ReportError {
     Chart { path: String, message: String },
 }
 
-/// Write `text` to `path` atomically (temporary file, then rename).
-pub fn write_atomic(path: &Path, text: &[u8]) -> Result<(), ReportError> {
-    let io = |e: std::io::Error| ReportError::Io {
-        path: path.display().to_string(),
-        source: e,
-    };
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(io)?;
-    }
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|s| s.to_str()).unwrap_or("")
-    ));
-    // never a half-written file under the final name; the temporary file goes on any error
-    let r = std::fs::write(&tmp, text).and_then(|_| std::fs::rename(&tmp, path));
-    if r.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    r.map_err(io)
-}
+pub use crate::files::write_atomic;
 
 pub(crate) fn num(x: Option<f64>) -> String {
     match x {
@@ -445,37 +426,15 @@ fn table_metrics(row: &Row) -> [String; 10] {
     .map(short)
 }
 
-fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, ReportError> {
-    let case = &p.cases[r.index];
-    let ctrls = case_controllers(case, &r.rows);
-    if ctrls.is_empty() {
+fn case_charts(dir: &Path, r: &CaseResult, cv: &CaseCurves) -> Result<Vec<String>, ReportError> {
+    if cv.nyquist.is_empty() {
         return Ok(vec![]);
     }
     let mut names = Vec::new();
-    for (input, tag, ylab) in [
-        (StepInput::Load, "load", "y (load step at the plant input)"),
-        (StepInput::Setpoint, "setpoint", "y (unit set-point step)"),
+    for (series, tag, ylab) in [
+        (&cv.load_steps, "load", "y (load step at the plant input)"),
+        (&cv.setpoint_steps, "setpoint", "y (unit set-point step)"),
     ] {
-        let mut series = Vec::new();
-        for (label, c) in &ctrls {
-            let s = SimSettings {
-                record: true,
-                ..Default::default()
-            };
-            if let Ok(res) = simulate(c, &case.plant, input, &s) {
-                if let Some(tr) = res.trace {
-                    let step = (tr.t.len() / 1500).max(1);
-                    series.push((
-                        label.clone(),
-                        tr.t.iter()
-                            .zip(&tr.y)
-                            .step_by(step)
-                            .map(|(a, b)| (*a, *b))
-                            .collect(),
-                    ));
-                }
-            }
-        }
         let name = format!("{tag}-{}", r.id);
         let path = dir.join(&name);
         let title = format!("{} step response, {}", tag, r.expression);
@@ -485,7 +444,7 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
                 title: &title,
                 x_label: "time (s)",
                 y_label: ylab,
-                series,
+                series: series.clone(),
                 points: vec![],
                 square: false,
                 areas: vec![],
@@ -495,32 +454,11 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
         names.push(name);
     }
     // Nyquist with the -1 point and the Ms circle of the first controller
-    let mut series = Vec::new();
-    let mut bode = Vec::new();
-    let mut ms0 = None;
-    for (label, c) in &ctrls {
-        let lp = OpenLoop {
-            tf: c.feedback_tf().mul(&case.plant.tf),
-            delay: case.plant.delay,
-        };
-        let pts: Vec<(f64, f64)> = (0..1500)
-            .map(|i| 1e-2 * 1e4f64.powf(i as f64 / 1499.0))
-            .map(|w| lp.eval(w))
-            .filter(|l| l.norm() < 4.0)
-            .map(|l| (l.re, l.im))
-            .collect();
-        series.push((label.clone(), pts));
-        bode.push((
-            label.clone(),
-            (0..600)
-                .map(|i| 1e-2 * 1e4f64.powf(i as f64 / 599.0))
-                .map(|w| (w, 20.0 * lp.eval(w).norm().log10()))
-                .collect::<Vec<_>>(),
-        ));
-        if ms0.is_none() {
-            ms0 = r.rows.iter().find(|x| &x.label == label).and_then(|x| x.ms);
-        }
-    }
+    let mut series = cv.nyquist.clone();
+    let ms0 = cv
+        .nyquist
+        .first()
+        .and_then(|(label, _)| r.rows.iter().find(|x| &x.label == label).and_then(|x| x.ms));
     if let Some(ms) = ms0 {
         let rad = 1.0 / ms;
         series.push((
@@ -557,7 +495,7 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
             title: &title,
             x_label: "frequency (rad/s)",
             y_label: "|L(jw)| (dB)",
-            series: bode,
+            series: cv.bode.clone(),
             points: vec![],
             square: false,
             areas: vec![],
@@ -569,59 +507,10 @@ fn case_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, R
     Ok(names)
 }
 
-fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, ReportError> {
-    use crate::studio::problem::Task;
-    let case = &p.cases[r.index];
-    let Some(Task::Identify(it)) = p
-        .tasks_for(case)
-        .iter()
-        .map(|t| t.inner())
-        .find(|t| matches!(t, Task::Identify(_)))
-    else {
+fn ident_charts(dir: &Path, r: &CaseResult, cv: &CaseCurves) -> Result<Vec<String>, ReportError> {
+    let Some(ic) = &cv.ident else {
         return Ok(vec![]);
     };
-    let Some(row) = r
-        .rows
-        .iter()
-        .find(|x| x.task == "identify" && x.model.is_some())
-    else {
-        return Ok(vec![]);
-    };
-    let Ok(model) = crate::model::Plant::parse(row.model.as_deref().unwrap_or("")) else {
-        return Ok(vec![]);
-    };
-    let Ok(x) = crate::studio::eval::experiment_for(case, it) else {
-        return Ok(vec![]);
-    };
-    let Ok(rec) = crate::sim::relay::relay_experiment(&case.plant, &x) else {
-        return Ok(vec![]);
-    };
-    // the model driven by the recorded relay output (open loop), over the first periods for an
-    // unstable model (its open-loop response diverges from any rounding)
-    let t_show = if model.class() == crate::model::PlantClass::Unstable {
-        (4.0 * row.relay_period.unwrap_or(1.0)).min(x.duration)
-    } else {
-        x.duration
-    };
-    let ym = open_loop(&model, &rec.t, &rec.u, x.dt, it.integrator);
-    let step = (rec.t.len() / 2000).max(1);
-    let pick = |v: &[f64]| {
-        rec.t
-            .iter()
-            .zip(v)
-            .step_by(step)
-            .filter(|(t, _)| **t <= t_show)
-            .map(|(a, b)| (*a, *b))
-            .collect::<Vec<_>>()
-    };
-    let series = vec![
-        ("relay output u".to_string(), pick(&rec.u)),
-        ("measured y".to_string(), pick(&rec.y)),
-        (
-            format!("model {}", row.model.clone().unwrap_or_default()),
-            pick(&ym),
-        ),
-    ];
     let name = format!("relay-{}", r.id);
     let path = dir.join(&name);
     let title = format!("relay test of {} and the identified model", r.expression);
@@ -631,7 +520,7 @@ fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, 
             title: &title,
             x_label: "time (s)",
             y_label: "u, y",
-            series,
+            series: ic.record.clone(),
             points: vec![],
             square: false,
             areas: vec![],
@@ -639,36 +528,17 @@ fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, 
         },
     )?;
     let mut names = vec![name];
-    let mut plants = vec![
-        ("true plant".to_string(), case.plant.clone()),
-        ("identified".to_string(), model),
-    ];
-    if let Some(a) = row
-        .atv_model
-        .as_deref()
-        .and_then(|e| crate::model::Plant::parse(e).ok())
-    {
-        plants.push(("describing-function FOPDT".to_string(), a));
-    }
-    let w180 = crate::analysis::ultimate_point(&case.plant)
-        .ok()
-        .flatten()
-        .map_or(1.0, |u| u.0);
-    let series = plants
+    // the band's ellipses in the colour of the identified curve (series 1)
+    let areas = ic
+        .band
         .iter()
-        .map(|(n, g)| {
-            (
-                n.clone(),
-                (0..=800)
-                    .map(|i| 1e-3 * w180 * (2000f64).powf(i as f64 / 800.0))
-                    .map(|w| g.freq_response(w))
-                    .filter(|z| z.norm() < 10.0)
-                    .map(|z| (z.re, z.im))
-                    .collect::<Vec<_>>(),
-            )
+        .enumerate()
+        .map(|(i, points)| charts::Area {
+            label: (i == 0).then(|| "95 % band of the identified model".to_string()),
+            series: 1,
+            points: points.clone(),
         })
         .collect();
-    let areas = band_ellipses(case, it);
     let name = format!("nyquist-ident-{}", r.id);
     let path = dir.join(&name);
     let title = format!("Nyquist curves (w up to 2 w180): {}", r.expression);
@@ -678,7 +548,7 @@ fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, 
             title: &title,
             x_label: "Re G(jw)",
             y_label: "Im G(jw)",
-            series,
+            series: ic.nyquist.clone(),
             points: vec![],
             square: true,
             areas,
@@ -687,84 +557,6 @@ fn ident_charts(dir: &Path, p: &Problem, r: &CaseResult) -> Result<Vec<String>, 
     )?;
     names.push(name);
     Ok(names)
-}
-
-/// The 95 % ellipses of the identified model's covariance band (the validation of the identify
-/// task, rerun on the case's record: deterministic), in the colour of the identified curve.
-fn band_ellipses(
-    case: &crate::studio::problem::Case,
-    it: &crate::studio::problem::IdentifyTask,
-) -> Vec<charts::Area> {
-    let Ok((data, settings, r, _)) = crate::studio::eval::identify_case(case, it) else {
-        return vec![];
-    };
-    let v = crate::ident::validate(&data, &r, &settings, &crate::ident::IdentOptions::default());
-    let Some(band) = v.band else {
-        return vec![];
-    };
-    let chi = crate::ident::validation::CHI2_2_95;
-    band.points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let [a, b, c] = p.cov;
-            let m = 0.5 * (a + c);
-            let d = (0.25 * (a - c) * (a - c) + b * b).sqrt();
-            let (l1, l2) = ((m + d).max(0.0), (m - d).max(0.0));
-            let phi = 0.5 * (2.0 * b).atan2(a - c);
-            let (r1, r2) = ((chi * l1).sqrt(), (chi * l2).sqrt());
-            let points = (0..=48)
-                .map(|k| {
-                    let t = 2.0 * std::f64::consts::PI * k as f64 / 48.0;
-                    let (x, y) = (r1 * t.cos(), r2 * t.sin());
-                    (
-                        p.re + x * phi.cos() - y * phi.sin(),
-                        p.im + x * phi.sin() + y * phi.cos(),
-                    )
-                })
-                .collect();
-            charts::Area {
-                label: (i == 0).then(|| "95 % band of the identified model".to_string()),
-                series: 1,
-                points,
-            }
-        })
-        .collect()
-}
-
-/// The open-loop response of `g` to the sampled input `u` (held over each step; the delay rounded
-/// to whole steps), for charts.
-fn open_loop(g: &crate::model::Plant, t: &[f64], u: &[f64], dt: f64, integrator: bool) -> Vec<f64> {
-    let tf = if integrator {
-        g.tf.mul(&crate::model::Tf {
-            num: crate::model::Poly::constant(1.0),
-            den: crate::model::Poly::s(),
-        })
-    } else {
-        g.tf.clone()
-    };
-    let Some(ss) = crate::model::StateSpace::from_tf(&tf) else {
-        return vec![0.0; t.len()];
-    };
-    let n = ss.order();
-    let b = nalgebra::DMatrix::from_column_slice(n, 1, ss.b.as_slice());
-    let f = crate::sim::discretize::foh(&ss.a, &b, dt);
-    let gam = f.g0.column(0).into_owned();
-    let nd = (g.delay / dt).round() as usize;
-    let mut x = nalgebra::DVector::<f64>::zeros(n);
-    let mut out = Vec::with_capacity(t.len());
-    for k in 0..t.len() {
-        let w = if k >= nd { u[k - nd] } else { 0.0 };
-        out.push(ss.c.dot(&x) + ss.d * w);
-        x = &f.phi * &x + &gam * w;
-    }
-    out
-}
-
-/// Whether the report draws the small multiples of the load responses (more cases than
-/// `case_charts`), so that the studio keeps the responses in the results.
-pub fn keeps_responses(p: &Problem) -> bool {
-    p.report.charts && p.cases.len() > p.report.case_charts
 }
 
 /// Write one chart (SVG and PNG), naming the file in the error.
@@ -780,6 +572,7 @@ pub fn write_report(
     dir: &Path,
     p: &Problem,
     results: &[CaseResult],
+    curves: &[CaseCurves],
     manifest: &serde_json::Value,
 ) -> Result<(), ReportError> {
     write_atomic(&dir.join("cases.csv"), cases_csv(results).as_bytes())?;
@@ -813,12 +606,12 @@ pub fn write_report(
             )?);
         }
         charts.extend(sweep::sweep_charts(&cdir, p, results)?);
-        if keeps_responses(p) {
+        if crate::studio::keeps_responses(p) {
             charts.extend(sweep::small_multiples(&cdir, results)?);
         }
-        for r in results.iter().take(p.report.case_charts) {
-            charts.extend(case_charts(&cdir, p, r)?);
-            charts.extend(ident_charts(&cdir, p, r)?);
+        for (r, cv) in results.iter().zip(curves) {
+            charts.extend(case_charts(&cdir, r, cv)?);
+            charts.extend(ident_charts(&cdir, r, cv)?);
         }
     }
     write_atomic(

@@ -319,7 +319,7 @@ fn index_html(p: &ScenarioProblem, results: &[ScenarioResult], charts: &[String]
 
 fn series(
     results: &[ScenarioResult],
-    pick: fn(&crate::sim::engine::Trace, usize) -> f64,
+    pick: fn(&crate::studio::scenario::Trace, usize) -> f64,
 ) -> Vec<(String, Vec<(f64, f64)>)> {
     results
         .iter()

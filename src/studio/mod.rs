@@ -6,11 +6,13 @@
 //! assembled from the case files in case order, so `cases.csv` is byte-identical for any thread
 //! count, shard split or resume.
 
+pub mod curves;
 pub mod eval;
 pub mod problem;
 pub mod scenario;
 
-use crate::report::{write_atomic, write_report, ReportError};
+use crate::files::{write_atomic, WriteError};
+use curves::{chart_curves, CaseCurves};
 use eval::{evaluate_case, CaseResult};
 use problem::{text_hash, Problem};
 use rayon::prelude::*;
@@ -26,7 +28,7 @@ pub enum StudioError {
     #[error(transparent)]
     Problem(#[from] problem::ProblemFileError),
     #[error(transparent)]
-    Report(#[from] ReportError),
+    Write(#[from] WriteError),
     /// A file or folder could not be read or made (the message is the path; the cause is the
     /// source).
     #[error("{}", path.display())]
@@ -111,7 +113,7 @@ fn case_path(dir: &Path, id: &str) -> PathBuf {
 }
 
 /// Write a finished case atomically, tagged with the problem's hash.
-fn write_case(dir: &Path, hash: &str, r: &CaseResult) -> Result<(), ReportError> {
+fn write_case(dir: &Path, hash: &str, r: &CaseResult) -> Result<(), WriteError> {
     let f = CaseFile {
         problem_hash: hash.to_string(),
         result: r.clone(),
@@ -274,8 +276,29 @@ fn manifest_hash(dir: &Path) -> Option<String> {
     m["problem_hash"].as_str().map(str::to_string)
 }
 
-/// Run a problem: evaluate its cases (or a shard of them) and write the report.
-pub fn run(p: &Problem, o: &RunOptions) -> Result<RunSummary, StudioError> {
+/// Whether the report draws the small multiples of the load responses (more cases than
+/// `case_charts`), so that the runner keeps the responses in the results.
+pub fn keeps_responses(p: &Problem) -> bool {
+    p.report.charts && p.cases.len() > p.report.case_charts
+}
+
+/// What a run produced. The runner knows no sink: a complete (unsharded) run's report is written
+/// from this by `crate::report::write_report`; a shard has already written its case files and
+/// manifest.
+#[derive(Clone, Debug)]
+pub struct RunOutput {
+    pub summary: RunSummary,
+    /// The selected cases' results, in case order.
+    pub results: Vec<CaseResult>,
+    /// The curves of the charted cases (the first `case_charts` results; none for a shard).
+    pub curves: Vec<CaseCurves>,
+    pub manifest: serde_json::Value,
+    /// Whether the report is still to be written (false for a shard).
+    pub report_due: bool,
+}
+
+/// Run a problem: evaluate its cases (or a shard of them), writing each case file.
+pub fn run(p: &Problem, o: &RunOptions) -> Result<RunOutput, StudioError> {
     run_observed(p, o, &Quiet)
 }
 
@@ -284,7 +307,7 @@ pub fn run_observed(
     p: &Problem,
     o: &RunOptions,
     observer: &dyn RunObserver,
-) -> Result<RunSummary, StudioError> {
+) -> Result<RunOutput, StudioError> {
     let t0 = Instant::now();
     if o.threads == 0 {
         return Err(StudioError::Invalid("--threads must be at least 1".into()));
@@ -340,7 +363,7 @@ pub fn run_observed(
         todo.par_iter()
             .map(|&i| {
                 let mut r = evaluate_guarded(i, &p.cases[i], p.tasks_for(&p.cases[i]));
-                if !crate::report::keeps_responses(p) {
+                if !keeps_responses(p) {
                     r.rows.iter_mut().for_each(|x| x.load_response = None);
                 }
                 write_case(out, &hash, &r)?;
@@ -359,21 +382,32 @@ pub fn run_observed(
     let summary = RunSummary::of(&results, reused, t0, o.shard.is_none());
     let ids: Vec<String> = results.iter().map(|r| r.id.clone()).collect();
     let m = manifest(p, &summary, o, &ids);
-    if o.shard.is_some() {
+    let report_due = o.shard.is_none();
+    if !report_due {
         write_atomic(
             &o.out.join("manifest.json"),
             serde_json::to_string_pretty(&m)
                 .unwrap_or_default()
                 .as_bytes(),
         )?;
-    } else {
-        write_report(&o.out, p, &results, &m)?;
     }
-    Ok(summary)
+    let curves = if report_due {
+        chart_curves(p, &results)
+    } else {
+        vec![]
+    };
+    Ok(RunOutput {
+        summary,
+        results,
+        curves,
+        manifest: m,
+        report_due,
+    })
 }
 
-/// Merge shard folders into one report identical to an unsharded run.
-pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<RunSummary, StudioError> {
+/// Merge shard folders into one run identical to an unsharded one (its report is written from the
+/// output as a run's), with the problem it read from the first shard's manifest.
+pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Problem, RunOutput), StudioError> {
     let t0 = Instant::now();
     let first = dirs
         .first()
@@ -446,8 +480,18 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<RunSummary, StudioError> {
         shard: None,
     };
     let ids: Vec<String> = results.iter().map(|r| r.id.clone()).collect();
-    write_report(out, &p, &results, &manifest(&p, &summary, &o, &ids))?;
-    Ok(summary)
+    let manifest = manifest(&p, &summary, &o, &ids);
+    let curves = chart_curves(&p, &results);
+    Ok((
+        p,
+        RunOutput {
+            summary,
+            results,
+            curves,
+            manifest,
+            report_due: true,
+        },
+    ))
 }
 
 /// The shard `(k, n)` (1-based `k`) from a `--shard` value: `K/N`, or `auto` / `auto/N` taken

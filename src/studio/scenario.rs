@@ -39,7 +39,9 @@ use crate::nlcontrol::{
 };
 use crate::process::manifold::{equilibrium_at, trace_manifold};
 use crate::process::{linearize, Cstr, LevelTank, OdeProcess, Process};
-use crate::sim::engine::{simulate_loop, LoopSettings, Scenario, Schedule, Trace};
+/// The trace a scenario result carries (the engine's), for the report's charts.
+pub use crate::sim::engine::Trace;
+use crate::sim::engine::{simulate_loop, LoopSettings, Scenario, Schedule};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

@@ -20,6 +20,7 @@ mod scenario;
 mod sim_reference;
 mod spec_round_trip;
 mod stabilisability;
+mod structure;
 mod studio;
 mod tuning_reference;
 
