@@ -310,14 +310,38 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
         breaks.push(b * (1.0 + 1e-13));
     }
     let w_first = grid[0];
-    let w_last = *grid.last().unwrap_or(&1.0);
     let mut out = Crossings::default();
 
-    // ---- gain crossovers: ln|L| = 0 on each monotone piece ----
+    out.gain = gain_crossovers(&fl, &grid, &breaks, &axis);
+    phase_crossings(lp, &fl, &grid, &breaks, &axis, &mut out);
+    out.phase.sort_by(|x, y| x.0.total_cmp(&y.0));
+    out.phase
+        .dedup_by(|x, y| (x.0 - y.0).abs() <= 1e-10 * y.0.max(1e-300));
+    out.open_rhp = fl.poles.iter().filter(|(a, _)| *a > 0.0).count();
+    out.neutral_level = if lp.delay > 0.0 && fl.excess() == 0 {
+        fl.ln_k.exp()
+    } else {
+        0.0
+    };
+    out.ray = ray_crossings(&fl, &out, &axis_p, w_first);
+    out
+}
+
+/// The gain crossovers `ln|L| = 0`, one root per monotone piece of `ln|L|` on the grid, below the
+/// grid (monotone to 0+) and above it (monotone to the limit), ascending.
+fn gain_crossovers(
+    fl: &Factored,
+    grid: &[f64],
+    breaks: &[f64],
+    axis: &[f64],
+) -> Vec<(f64, Complex64)> {
+    let w_first = grid[0];
+    let w_last = *grid.last().unwrap_or(&1.0);
+    let mut gain = Vec::new();
     let fm = |w: f64| fl.ln_mag(w);
     let dm = |w: f64| fl.d_ln_mag(w);
     let mut bm = vec![w_first];
-    bm.extend(fl.pieces(&grid, &dm, &breaks));
+    bm.extend(fl.pieces(grid, &dm, breaks));
     bm.push(w_last);
     bm.sort_by(f64::total_cmp);
     bm.dedup();
@@ -329,7 +353,7 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
     // below the grid: monotone down to 0+
     let low_end = lower_end(&fm, w_first, 0.0);
     if let Some(w) = low_end {
-        out.gain.push((w, fl.value(w)));
+        gain.push((w, fl.value(w)));
     }
     for win in bm.windows(2) {
         let (a, b) = (win[0], win[1]);
@@ -339,7 +363,7 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
         let (fa, fb) = (fm(a), fm(b));
         if fa * fb < 0.0 {
             let w = solve(&fm, 0.0, a, b);
-            out.gain.push((w, fl.value(w)));
+            gain.push((w, fl.value(w)));
         }
     }
     // above the grid: monotone to the limit
@@ -350,13 +374,28 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
     };
     if crosses_at_inf {
         if let Some(w) = upper_end(&fm, 0.0, w_last) {
-            out.gain.push((w, fl.value(w)));
+            gain.push((w, fl.value(w)));
         }
     }
-    out.gain.sort_by(|x, y| x.0.total_cmp(&y.0));
-    out.gain.dedup_by(|x, y| (x.0 - y.0).abs() <= 1e-10 * y.0);
+    gain.sort_by(|x, y| x.0.total_cmp(&y.0));
+    gain.dedup_by(|x, y| (x.0 - y.0).abs() <= 1e-10 * y.0);
 
-    // ---- phase crossings: arg L = -(2m+1) pi on each monotone piece ----
+    gain
+}
+
+/// The phase crossings `arg L = -(2m+1) pi` into `out`: `w = 0` when `L(0) < 0`, one root per
+/// level on each monotone piece of the phase (from 0+, on the grid, and the tail: to the limit
+/// for a rational loop, the delay's first ones up to the bound); the caller sorts them.
+fn phase_crossings(
+    lp: &OpenLoop,
+    fl: &Factored,
+    grid: &[f64],
+    breaks: &[f64],
+    axis: &[f64],
+    out: &mut Crossings,
+) {
+    let w_first = grid[0];
+    let dm = |w: f64| fl.d_ln_mag(w);
     if let Some(l0) = lp.tf.dc_value() {
         if l0 < 0.0 && lp.tf.integrators() == 0 {
             out.phase.push((0.0, Complex64::new(l0, 0.0)));
@@ -364,8 +403,8 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
     }
     let fp = |w: f64| fl.phase(w);
     let dp = |w: f64| fl.d_phase(w);
-    let stat_p = fl.pieces(&grid, &dp, &breaks);
-    let stat_m = fl.pieces(&grid, &dm, &breaks);
+    let stat_p = fl.pieces(grid, &dp, breaks);
+    let stat_m = fl.pieces(grid, &dm, breaks);
     // beyond w_mono both |L| and arg L are monotone: the tail
     let w_mono = stat_p
         .iter()
@@ -378,37 +417,6 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
     bp.dedup();
     // the piece from 0+ to the first grid point: the phase is monotone there; levels between
     // the limit at 0+ (exclusive) and the first grid point
-    let phase_levels = |from: f64, to: f64, open_from: bool, open_to: bool| -> Vec<f64> {
-        // levels -(2m+1) pi strictly inside (or at a closed end of) the range
-        let (lo, hi) = (from.min(to), from.max(to));
-        let m_lo = ((-hi / PI - 1.0) / 2.0).floor() as i64 - 1;
-        let m_hi = ((-lo / PI - 1.0) / 2.0).ceil() as i64 + 1;
-        let mut v: Vec<f64> = Vec::new();
-        for m in m_lo..=m_hi {
-            let lev = -(2 * m + 1) as f64 * PI;
-            let tol = 1e-12 * (1.0 + lev.abs());
-            let inside_lo = if (lo == from && open_from) || (lo == to && open_to) {
-                lev > lo + tol
-            } else {
-                lev >= lo
-            };
-            let inside_hi = if (hi == from && open_from) || (hi == to && open_to) {
-                lev < hi - tol
-            } else {
-                lev < hi
-            };
-            if inside_lo && inside_hi {
-                v.push(lev);
-            }
-        }
-        // ascending in w along the piece: decreasing phase means descending levels
-        if to < from {
-            v.sort_by(|x, y| y.total_cmp(x));
-        } else {
-            v.sort_by(f64::total_cmp);
-        }
-        v
-    };
     let push_phase = |out: &mut Crossings, w: f64| {
         let l = fl.value(w);
         out.phase.push((w, l));
@@ -423,7 +431,7 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
         }
         if (fp(a) - lev) * (fp(w_first) - lev) <= 0.0 {
             let w = solve(&fp, lev, a, w_first);
-            push_phase(&mut out, w);
+            push_phase(out, w);
         }
     }
     'pieces: for win in bp.windows(2) {
@@ -437,7 +445,7 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
                 break 'pieces;
             }
             let w = solve(&fp, lev, a, b);
-            push_phase(&mut out, w);
+            push_phase(out, w);
         }
     }
     // the final piece, from the last grid point to infinity
@@ -446,11 +454,11 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
             let phi_inf = fl.arg_k + fl.excess() as f64 * 0.5 * PI;
             for lev in phase_levels(fp(w_mono), phi_inf, false, true) {
                 if let Some(w) = upper_end(&fp, lev, w_mono) {
-                    push_phase(&mut out, w);
+                    push_phase(out, w);
                 }
             }
         } else {
-            tail_crossings(&fl, w_mono, &mut out);
+            tail_crossings(fl, w_mono, out);
         }
     } else {
         out.truncated = true;
@@ -458,17 +466,40 @@ pub fn crossings(lp: &OpenLoop) -> Crossings {
     if lp.delay > 0.0 {
         out.truncated = true;
     }
-    out.phase.sort_by(|x, y| x.0.total_cmp(&y.0));
-    out.phase
-        .dedup_by(|x, y| (x.0 - y.0).abs() <= 1e-10 * y.0.max(1e-300));
-    out.open_rhp = fl.poles.iter().filter(|(a, _)| *a > 0.0).count();
-    out.neutral_level = if lp.delay > 0.0 && fl.excess() == 0 {
-        fl.ln_k.exp()
+}
+
+/// The levels `-(2m+1) pi` strictly inside (or at a closed end of) the phase range from `from`
+/// to `to` along a monotone piece, in the order the piece meets them.
+fn phase_levels(from: f64, to: f64, open_from: bool, open_to: bool) -> Vec<f64> {
+    // levels -(2m+1) pi strictly inside (or at a closed end of) the range
+    let (lo, hi) = (from.min(to), from.max(to));
+    let m_lo = ((-hi / PI - 1.0) / 2.0).floor() as i64 - 1;
+    let m_hi = ((-lo / PI - 1.0) / 2.0).ceil() as i64 + 1;
+    let mut v: Vec<f64> = Vec::new();
+    for m in m_lo..=m_hi {
+        let lev = -(2 * m + 1) as f64 * PI;
+        let tol = 1e-12 * (1.0 + lev.abs());
+        let inside_lo = if (lo == from && open_from) || (lo == to && open_to) {
+            lev > lo + tol
+        } else {
+            lev >= lo
+        };
+        let inside_hi = if (hi == from && open_from) || (hi == to && open_to) {
+            lev < hi - tol
+        } else {
+            lev < hi
+        };
+        if inside_lo && inside_hi {
+            v.push(lev);
+        }
+    }
+    // ascending in w along the piece: decreasing phase means descending levels
+    if to < from {
+        v.sort_by(|x, y| y.total_cmp(x));
     } else {
-        0.0
-    };
-    out.ray = ray_crossings(&fl, &out, &axis_p, w_first);
-    out
+        v.sort_by(f64::total_cmp);
+    }
+    v
 }
 
 /// The side of the real axis the curve lies on near `w` (sign of Im L), looking outwards

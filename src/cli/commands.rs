@@ -30,6 +30,73 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
             manifold.as_deref(),
             json,
         ),
+        c @ Command::Experiment { .. } => experiment_dispatch(c),
+        c @ Command::Identify { .. } => identify_dispatch(c),
+        Command::Run {
+            problem,
+            out,
+            threads,
+            resume,
+            shard,
+        } => run_cmd(&problem, out, threads, resume, shard.as_deref()),
+        Command::Merge { dirs, out } => merge_cmd(&dirs, &out),
+        Command::Analyze {
+            plant,
+            controller,
+            json,
+        } => analyze(&plant, controller.as_deref(), json),
+        Command::Simulate {
+            plant,
+            controller,
+            input,
+            horizon,
+            dt,
+            csv,
+            noise,
+            seed,
+            json,
+        } => {
+            let s = SimSettings {
+                dt,
+                horizon,
+                noise_std: noise,
+                seed,
+                record: csv.is_some(),
+                tise_power: 0,
+            };
+            simulate_cmd(&plant, &controller, input, &s, csv.as_deref(), json)
+        }
+        Command::Tune {
+            plant,
+            rule,
+            structure,
+            form,
+            lambda,
+            tau_c,
+            phase_margin,
+            filter,
+            json,
+        } => {
+            let structure = Structure::parse(&structure)
+                .ok_or_else(|| anyhow!("--structure '{structure}': expected p, pi or pid"))?;
+            let form = PidForm::parse(&form)
+                .ok_or_else(|| anyhow!("--form '{form}': expected ideal, parallel or series"))?;
+            let o = TuneOptions {
+                structure,
+                form,
+                lambda,
+                tau_c,
+                phase_margin_deg: phase_margin,
+                filter_n: filter,
+            };
+            tune_cmd(&plant, &rule, &o, json)
+        }
+    }
+}
+
+/// `experiment`: an element experiment (a process, or a square element) or a relay test of a plant.
+fn experiment_dispatch(cmd: Command) -> Result<ExitCode> {
+    match cmd {
         Command::Experiment {
             plant,
             process,
@@ -100,6 +167,13 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
                 &out,
             )
         }
+        _ => Err(anyhow!("not an experiment command")),
+    }
+}
+
+/// `identify`: the joint fit of two records, or one record.
+fn identify_dispatch(cmd: Command) -> Result<ExitCode> {
+    match cmd {
         Command::Identify {
             data,
             order,
@@ -137,82 +211,27 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
             &IdentFlags { window, inner_gain },
             json,
         ),
-        Command::Run {
-            problem,
-            out,
-            threads,
-            resume,
-            shard,
-        } => run_cmd(&problem, out, threads, resume, shard.as_deref()),
-        Command::Merge { dirs, out } => {
-            let (p, run) = loopstudio::studio::merge(&dirs, &out)?;
-            write_run_report(&out, &p, &run)?;
-            let s = run.summary;
-            errln!(
-                "merged {} cases ({} rows, {} failed) into {}",
-                s.cases,
-                s.rows,
-                s.failed_rows,
-                out.display()
-            );
-            Ok(if s.failed_rows > 0 {
-                ExitCode::from(1)
-            } else {
-                ExitCode::SUCCESS
-            })
-        }
-        Command::Analyze {
-            plant,
-            controller,
-            json,
-        } => analyze(&plant, controller.as_deref(), json),
-        Command::Simulate {
-            plant,
-            controller,
-            input,
-            horizon,
-            dt,
-            csv,
-            noise,
-            seed,
-            json,
-        } => {
-            let s = SimSettings {
-                dt,
-                horizon,
-                noise_std: noise,
-                seed,
-                record: csv.is_some(),
-                tise_power: 0,
-            };
-            simulate_cmd(&plant, &controller, input, &s, csv.as_deref(), json)
-        }
-        Command::Tune {
-            plant,
-            rule,
-            structure,
-            form,
-            lambda,
-            tau_c,
-            phase_margin,
-            filter,
-            json,
-        } => {
-            let structure = Structure::parse(&structure)
-                .ok_or_else(|| anyhow!("--structure '{structure}': expected p, pi or pid"))?;
-            let form = PidForm::parse(&form)
-                .ok_or_else(|| anyhow!("--form '{form}': expected ideal, parallel or series"))?;
-            let o = TuneOptions {
-                structure,
-                form,
-                lambda,
-                tau_c,
-                phase_margin_deg: phase_margin,
-                filter_n: filter,
-            };
-            tune_cmd(&plant, &rule, &o, json)
-        }
+        _ => Err(anyhow!("not an identify command")),
     }
+}
+
+/// `merge`: shard folders into one report.
+fn merge_cmd(dirs: &[std::path::PathBuf], out: &std::path::Path) -> Result<ExitCode> {
+    let (p, run) = loopstudio::studio::merge(dirs, out)?;
+    write_run_report(out, &p, &run)?;
+    let s = run.summary;
+    errln!(
+        "merged {} cases ({} rows, {} failed) into {}",
+        s.cases,
+        s.rows,
+        s.failed_rows,
+        out.display()
+    );
+    Ok(if s.failed_rows > 0 {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 pub fn parse_plant(expr: &str) -> Result<Plant> {
@@ -272,91 +291,7 @@ fn analyze(plant: &str, controller: Option<&str>, json_out: bool) -> Result<Exit
                     serde_json::to_value(&st)?,
                 ))?;
             } else {
-                outln!("plant            {}", a.expression)?;
-                let ty = a
-                    .unstable_type
-                    .map(|t| format!(" (type {t:?})"))
-                    .unwrap_or_default();
-                outln!(
-                    "class            {}{ty}; {} RHP pole(s), {} integrator(s)",
-                    a.class.as_str(),
-                    a.rhp_poles,
-                    a.integrators
-                )?;
-                outln!("static gain      {}", fmt_opt(a.static_gain, ""))?;
-                let roots = |v: &[[f64; 2]]| {
-                    if v.is_empty() {
-                        "none".to_string()
-                    } else {
-                        v.iter()
-                            .map(|p| {
-                                if p[1] == 0.0 {
-                                    format!("{:.6}", p[0])
-                                } else {
-                                    format!("{:.6}{:+.6}j", p[0], p[1])
-                                }
-                            })
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    }
-                };
-                outln!("poles            {}", roots(&a.poles))?;
-                outln!("zeros            {}", roots(&a.zeros))?;
-                outln!("delay            {} s", a.delay)?;
-                outln!("-180 deg crossings (frequency rad/s : critical gain):")?;
-                for p in a.phase_crossings.iter().take(12) {
-                    outln!("  {:>12.6} : {:.6}", p.frequency, p.critical_gain)?;
-                }
-                if a.phase_crossings.len() > 12 {
-                    outln!(
-                        "  ... {} more (--json lists all)",
-                        a.phase_crossings.len() - 12
-                    )?;
-                }
-                outln!(
-                    "ultimate point   wu = {}, Ku = {}, Pu = {}",
-                    fmt_opt(a.ultimate_frequency, " rad/s"),
-                    fmt_opt(a.ultimate_gain, ""),
-                    fmt_opt(a.ultimate_period, " s")
-                )?;
-                match a.stabilising_gain_interval {
-                    Some([lo, hi]) => outln!(
-                        "P-stabilising    k in ({lo:.6}, {})",
-                        if hi.is_finite() {
-                            format!("{hi:.6}")
-                        } else {
-                            "inf".into()
-                        }
-                    )?,
-                    None => outln!("P-stabilising    not stabilisable by proportional control")?,
-                }
-                let pt = |p: Option<loopstudio::analysis::relay_cycle::BoundaryPoint>| {
-                    p.map_or("none".to_string(), |p| {
-                        format!("w = {:.6} rad/s, k = {:.6}", p.frequency, p.gain)
-                    })
-                };
-                outln!("minimum point    {}", pt(st.minimum_point))?;
-                outln!("maximum point    {}", pt(st.maximum_point))?;
-                match &st.relay_limit_cycle {
-                    Some(c) => outln!(
-                        "relay cycle      P = {:.6} s (w = {:.6} rad/s), a = {:.6} h, DF gain {:.6}/h, multiplier {:.4}",
-                        c.period,
-                        c.frequency,
-                        c.amplitude,
-                        c.describing_gain,
-                        c.spectral_radius
-                    )?,
-                    None => outln!("relay cycle      none")?,
-                }
-                outln!(
-                    "relay-stabilisable {}{}",
-                    if st.relay_stabilisable { "yes" } else { "no" },
-                    st.relay_reason
-                        .as_ref()
-                        .map(|r| format!(" ({r})"))
-                        .unwrap_or_default()
-                )?;
-                outln!("experiments      {}", st.suited_experiments.join("; "))?;
+                print_plant_analysis(&a, &st)?;
             }
         }
         Some(spec) => {
@@ -369,68 +304,176 @@ fn analyze(plant: &str, controller: Option<&str>, json_out: bool) -> Result<Exit
                 );
                 print_json(&v)?;
             } else {
-                outln!(
-                    "loop             C = {}, G = {}",
-                    c.to_spec(),
-                    g.to_expression()
-                )?;
-                let z = a
-                    .closed_loop_rhp_poles
-                    .map(|z| z.to_string())
-                    .unwrap_or_else(|| "infinitely many".into());
-                outln!("closed loop      {} ({z} RHP pole(s)); open loop {} RHP pole(s), {} integrator(s)", if a.closed_loop_stable { "stable" } else { "UNSTABLE" }, a.open_loop_rhp_poles, a.open_loop_integrators)?;
-                outln!(
-                    "gain margin      upper {} at {}; lower {} at {}",
-                    fmt_opt(a.gain_margin_upper, ""),
-                    fmt_opt(a.gain_margin_upper_frequency, " rad/s"),
-                    fmt_opt(a.gain_margin_lower, ""),
-                    fmt_opt(a.gain_margin_lower_frequency, " rad/s")
-                )?;
-                outln!(
-                    "phase margin     {} at {}",
-                    fmt_opt(a.phase_margin_deg, " deg"),
-                    fmt_opt(a.phase_margin_frequency, " rad/s")
-                )?;
-                outln!("delay margin     {}", fmt_opt(a.delay_margin, " s"))?;
-                outln!(
-                    "Ms, Mt           {} at {}, {} at {}",
-                    fmt_opt(a.ms, ""),
-                    fmt_opt(a.ms_frequency, " rad/s"),
-                    fmt_opt(a.mt, ""),
-                    fmt_opt(a.mt_frequency, " rad/s")
-                )?;
-                outln!(
-                    "robustness index rho = min|1+L| = {:.6} at {:.6} rad/s",
-                    a.robustness_index,
-                    a.robustness_index_frequency
-                )?;
-                outln!(
-                    "gain crossovers  {}",
-                    fmt_list(&a.gain_crossover_frequencies)
-                )?;
-                outln!(
-                    "phase crossovers {}",
-                    fmt_list(&a.phase_crossover_frequencies)
-                )?;
-                if !a.closed_loop_stable {
-                    let iv: Vec<String> = a
-                        .stabilising_multipliers
-                        .iter()
-                        .map(|[l, h]| format!("({l:.5}, {h:.5})"))
-                        .collect();
-                    outln!(
-                        "stabilising loop-gain multipliers: {}",
-                        if iv.is_empty() {
-                            "none".into()
-                        } else {
-                            iv.join(", ")
-                        }
-                    )?;
-                }
+                print_loop_analysis(&c, &g, &a)?;
             }
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The human summary of `analyze --plant`.
+fn print_plant_analysis(
+    a: &loopstudio::PlantAnalysis,
+    st: &loopstudio::analysis::relay_cycle::Stabilisability,
+) -> Result<()> {
+    outln!("plant            {}", a.expression)?;
+    let ty = a
+        .unstable_type
+        .map(|t| format!(" (type {t:?})"))
+        .unwrap_or_default();
+    outln!(
+        "class            {}{ty}; {} RHP pole(s), {} integrator(s)",
+        a.class.as_str(),
+        a.rhp_poles,
+        a.integrators
+    )?;
+    outln!("static gain      {}", fmt_opt(a.static_gain, ""))?;
+    let roots = |v: &[[f64; 2]]| {
+        if v.is_empty() {
+            "none".to_string()
+        } else {
+            v.iter()
+                .map(|p| {
+                    if p[1] == 0.0 {
+                        format!("{:.6}", p[0])
+                    } else {
+                        format!("{:.6}{:+.6}j", p[0], p[1])
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    };
+    outln!("poles            {}", roots(&a.poles))?;
+    outln!("zeros            {}", roots(&a.zeros))?;
+    outln!("delay            {} s", a.delay)?;
+    outln!("-180 deg crossings (frequency rad/s : critical gain):")?;
+    for p in a.phase_crossings.iter().take(12) {
+        outln!("  {:>12.6} : {:.6}", p.frequency, p.critical_gain)?;
+    }
+    if a.phase_crossings.len() > 12 {
+        outln!(
+            "  ... {} more (--json lists all)",
+            a.phase_crossings.len() - 12
+        )?;
+    }
+    outln!(
+        "ultimate point   wu = {}, Ku = {}, Pu = {}",
+        fmt_opt(a.ultimate_frequency, " rad/s"),
+        fmt_opt(a.ultimate_gain, ""),
+        fmt_opt(a.ultimate_period, " s")
+    )?;
+    match a.stabilising_gain_interval {
+        Some([lo, hi]) => outln!(
+            "P-stabilising    k in ({lo:.6}, {})",
+            if hi.is_finite() {
+                format!("{hi:.6}")
+            } else {
+                "inf".into()
+            }
+        )?,
+        None => outln!("P-stabilising    not stabilisable by proportional control")?,
+    }
+    let pt = |p: Option<loopstudio::analysis::relay_cycle::BoundaryPoint>| {
+        p.map_or("none".to_string(), |p| {
+            format!("w = {:.6} rad/s, k = {:.6}", p.frequency, p.gain)
+        })
+    };
+    outln!("minimum point    {}", pt(st.minimum_point))?;
+    outln!("maximum point    {}", pt(st.maximum_point))?;
+    match &st.relay_limit_cycle {
+        Some(c) => outln!(
+            "relay cycle      P = {:.6} s (w = {:.6} rad/s), a = {:.6} h, DF gain {:.6}/h, multiplier {:.4}",
+            c.period,
+            c.frequency,
+            c.amplitude,
+            c.describing_gain,
+            c.spectral_radius
+        )?,
+        None => outln!("relay cycle      none")?,
+    }
+    outln!(
+        "relay-stabilisable {}{}",
+        if st.relay_stabilisable { "yes" } else { "no" },
+        st.relay_reason
+            .as_ref()
+            .map(|r| format!(" ({r})"))
+            .unwrap_or_default()
+    )?;
+    outln!("experiments      {}", st.suited_experiments.join("; "))?;
+    Ok(())
+}
+
+/// The human summary of `analyze --plant --controller`.
+fn print_loop_analysis(c: &Controller, g: &Plant, a: &loopstudio::LoopAnalysis) -> Result<()> {
+    outln!(
+        "loop             C = {}, G = {}",
+        c.to_spec(),
+        g.to_expression()
+    )?;
+    let z = a
+        .closed_loop_rhp_poles
+        .map(|z| z.to_string())
+        .unwrap_or_else(|| "infinitely many".into());
+    outln!(
+        "closed loop      {} ({z} RHP pole(s)); open loop {} RHP pole(s), {} integrator(s)",
+        if a.closed_loop_stable {
+            "stable"
+        } else {
+            "UNSTABLE"
+        },
+        a.open_loop_rhp_poles,
+        a.open_loop_integrators
+    )?;
+    outln!(
+        "gain margin      upper {} at {}; lower {} at {}",
+        fmt_opt(a.gain_margin_upper, ""),
+        fmt_opt(a.gain_margin_upper_frequency, " rad/s"),
+        fmt_opt(a.gain_margin_lower, ""),
+        fmt_opt(a.gain_margin_lower_frequency, " rad/s")
+    )?;
+    outln!(
+        "phase margin     {} at {}",
+        fmt_opt(a.phase_margin_deg, " deg"),
+        fmt_opt(a.phase_margin_frequency, " rad/s")
+    )?;
+    outln!("delay margin     {}", fmt_opt(a.delay_margin, " s"))?;
+    outln!(
+        "Ms, Mt           {} at {}, {} at {}",
+        fmt_opt(a.ms, ""),
+        fmt_opt(a.ms_frequency, " rad/s"),
+        fmt_opt(a.mt, ""),
+        fmt_opt(a.mt_frequency, " rad/s")
+    )?;
+    outln!(
+        "robustness index rho = min|1+L| = {:.6} at {:.6} rad/s",
+        a.robustness_index,
+        a.robustness_index_frequency
+    )?;
+    outln!(
+        "gain crossovers  {}",
+        fmt_list(&a.gain_crossover_frequencies)
+    )?;
+    outln!(
+        "phase crossovers {}",
+        fmt_list(&a.phase_crossover_frequencies)
+    )?;
+    if !a.closed_loop_stable {
+        let iv: Vec<String> = a
+            .stabilising_multipliers
+            .iter()
+            .map(|[l, h]| format!("({l:.5}, {h:.5})"))
+            .collect();
+        outln!(
+            "stabilising loop-gain multipliers: {}",
+            if iv.is_empty() {
+                "none".into()
+            } else {
+                iv.join(", ")
+            }
+        )?;
+    }
+    Ok(())
 }
 
 fn simulate_cmd(
@@ -1313,85 +1356,97 @@ fn identify_cmd(
     if json_out {
         print_json(&v)?;
     } else {
-        outln!("model        {}", p.to_expression())?;
-        if let Some(red) = &reduction {
-            outln!(
-                "order        {} requested, {} used: {}",
-                red.requested,
-                red.used,
-                red.reasons.join("; ")
-            )?;
-        }
-        outln!(
-            "class        {} (order {}, numerator degree {})",
-            p.class().as_str(),
-            r.fit.n,
-            r.fit.m
-        )?;
-        outln!("static gain  {}", fmt_opt(p.static_gain(), ""))?;
-        outln!(
-            "fit          J = {:.3e} over {} of {} windows",
-            r.fit.loss,
-            r.fit.rows_used,
-            r.fit.rows_total
-        )?;
-        outln!(
-            "relay        a = {:.6}, P = {:.6}, Ku(DF) = {:.6}, wu = {:.6}, K(bias) = {}",
-            r.relay.amplitude,
-            r.relay.period,
-            r.relay.ultimate_gain,
-            r.relay.ultimate_frequency,
-            fmt_opt(r.relay.static_gain, "")
-        )?;
-        for c in &r.candidates {
-            outln!(
-                "  candidate n={} m={}: theta = {:.6}, J = {:.3e}",
-                c.n,
-                c.m,
-                c.theta,
-                c.loss
-            )?;
-        }
-        if let Some(a) = &r.atv {
-            outln!("ATV FOPDT    {}", a.to_expression())?;
-        }
-        outln!(
-            "window       L = {:.6} ({:.3} P, {}): {}",
-            r.windows.length,
-            r.windows.periods,
-            r.windows.choice,
-            r.windows.reason
-        )?;
-        match &val.limit_cycle {
-            Some(c) => outln!(
-                "validation   predicted cycle a = {:.6}, P = {:.6} ({:+.3} %, {:+.3} %): {}",
-                c.predicted_amplitude,
-                c.predicted_period,
-                100.0 * c.amplitude_error,
-                100.0 * c.period_error,
-                if c.ok { "within 2 %" } else { "NOT within 2 %" }
-            )?,
-            None => outln!(
-                "validation   {}",
-                val.limit_cycle_note.as_deref().unwrap_or("no limit cycle")
-            )?,
-        }
-        outln!(
-            "             residual NRMS {:.3e} (data used), {} (held out); support {:.4} .. {:.4} rad/s",
-            val.residual.data_used,
-            val.residual.held_out.map_or("-".into(), |v| format!("{v:.3e}")),
-            val.support.low,
-            val.support.high
-        )?;
-        if let Some(why) = &rejected {
-            outln!("REJECTED     {why}")?;
-        }
+        print_identified(&r, reduction.as_ref(), &val, rejected.as_deref())?;
     }
     Ok(if rejected.is_some() {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// The human summary of `identify`.
+fn print_identified(
+    r: &loopstudio::Identified,
+    reduction: Option<&loopstudio::ident::validation::OrderReduction>,
+    val: &loopstudio::ident::validation::Validation,
+    rejected: Option<&str>,
+) -> Result<()> {
+    let p = &r.plant;
+    outln!("model        {}", p.to_expression())?;
+    if let Some(red) = reduction {
+        outln!(
+            "order        {} requested, {} used: {}",
+            red.requested,
+            red.used,
+            red.reasons.join("; ")
+        )?;
+    }
+    outln!(
+        "class        {} (order {}, numerator degree {})",
+        p.class().as_str(),
+        r.fit.n,
+        r.fit.m
+    )?;
+    outln!("static gain  {}", fmt_opt(p.static_gain(), ""))?;
+    outln!(
+        "fit          J = {:.3e} over {} of {} windows",
+        r.fit.loss,
+        r.fit.rows_used,
+        r.fit.rows_total
+    )?;
+    outln!(
+        "relay        a = {:.6}, P = {:.6}, Ku(DF) = {:.6}, wu = {:.6}, K(bias) = {}",
+        r.relay.amplitude,
+        r.relay.period,
+        r.relay.ultimate_gain,
+        r.relay.ultimate_frequency,
+        fmt_opt(r.relay.static_gain, "")
+    )?;
+    for c in &r.candidates {
+        outln!(
+            "  candidate n={} m={}: theta = {:.6}, J = {:.3e}",
+            c.n,
+            c.m,
+            c.theta,
+            c.loss
+        )?;
+    }
+    if let Some(a) = &r.atv {
+        outln!("ATV FOPDT    {}", a.to_expression())?;
+    }
+    outln!(
+        "window       L = {:.6} ({:.3} P, {}): {}",
+        r.windows.length,
+        r.windows.periods,
+        r.windows.choice,
+        r.windows.reason
+    )?;
+    match &val.limit_cycle {
+        Some(c) => outln!(
+            "validation   predicted cycle a = {:.6}, P = {:.6} ({:+.3} %, {:+.3} %): {}",
+            c.predicted_amplitude,
+            c.predicted_period,
+            100.0 * c.amplitude_error,
+            100.0 * c.period_error,
+            if c.ok { "within 2 %" } else { "NOT within 2 %" }
+        )?,
+        None => outln!(
+            "validation   {}",
+            val.limit_cycle_note.as_deref().unwrap_or("no limit cycle")
+        )?,
+    }
+    outln!(
+        "             residual NRMS {:.3e} (data used), {} (held out); support {:.4} .. {:.4} rad/s",
+        val.residual.data_used,
+        val.residual.held_out.map_or("-".into(), |v| format!("{v:.3e}")),
+        val.support.low,
+        val.support.high
+    )?;
+    if let Some(why) = rejected {
+        outln!("REJECTED     {why}")?;
+    }
+    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]

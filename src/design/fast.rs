@@ -67,6 +67,25 @@ pub struct FastEval {
     open_rhp: usize,
 }
 
+/// What one pass over the grid found (see [`FastEval::grid_pass`]).
+struct GridPass {
+    /// `1 + L` at the top of the grid
+    last: Complex64,
+    /// arg(1 + L) at the first point, and unwrapped at the last
+    start: f64,
+    unwrap: f64,
+    /// L jumped between neighbours near -1: the grid's winding count is not trusted
+    suspicious: bool,
+    /// |S| and |T| at every point, their grid extremes
+    sv: Vec<f64>,
+    tv: Vec<f64>,
+    min_s: f64,
+    max_t: f64,
+    /// the grid parts of the load and set-point ISE integrals
+    ise_d: f64,
+    ise_r: f64,
+}
+
 fn pid_at(p: &Pid, w: f64, b: f64, c: f64) -> Complex64 {
     let s = Complex64::new(0.0, w);
     let d = if p.kd != 0.0 {
@@ -223,16 +242,47 @@ impl FastEval {
 
     /// Evaluate a PID candidate, computing only what `needs` asks for.
     pub fn eval_with(&self, p: &Pid, needs: &Needs) -> LoopFigures {
-        let need_margins = needs.margins;
-        let n = self.w.len();
         let mut out = LoopFigures::default();
+        let pass = self.grid_pass(p, needs);
+        // the arc at infinity needs |L| < 1 at the top of the grid
+        if pass.last.norm() < 0.5 || (pass.last - 1.0).norm() >= 1.0 {
+            out.stable = false;
+            return out;
+        }
+        out.stable = self.stable(p, &pass);
+        if !out.stable {
+            return out;
+        }
         let pi = std::f64::consts::PI;
-        // winding of 1 + L, sensitivities, ISE
+        // low-frequency piece [0, w0] and the tail
+        let w0 = self.w[0];
+        let l0 = pid_at(p, w0, 1.0, 1.0) * self.g[0];
+        let e0 = (self.g[0] / ((1.0 + l0) * w0)).norm_sqr();
+        out.ise_load = (pass.ise_d + e0 * w0 + self.tail_load) / pi;
+        let er0 = if p.b != 1.0 || p.c != 1.0 {
+            ((1.0 + l0 - self.g[0] * pid_at(p, w0, p.b, p.c)) / ((1.0 + l0) * w0)).norm_sqr()
+        } else {
+            (1.0 / ((1.0 + l0) * w0)).norm_sqr()
+        };
+        let tail_r = self.setpoint_tail(p, needs);
+        out.ise_setpoint = (pass.ise_r + er0 * w0 + tail_r) / pi;
+        let lw = |w: f64| pid_at(p, w, 1.0, 1.0) * self.plant.freq_response(w);
+        self.peaks(&pass, needs, &lw, &mut out);
+        if needs.margins {
+            self.margins(p, &lw, &mut out);
+        }
+        out
+    }
+
+    /// One pass over the grid: the winding of `1 + L`, `|S|` and `|T|` at every point, and the
+    /// grid parts of the load and set-point ISE integrands (Simpson weights).
+    fn grid_pass(&self, p: &Pid, needs: &Needs) -> GridPass {
+        let n = self.w.len();
         let mut prev = Complex64::new(0.0, 0.0);
         let mut unwrap = 0.0;
         let mut start = 0.0;
-        let (mut min_s, mut i_min_s) = (f64::INFINITY, 0usize);
-        let (mut max_t, mut i_max_t) = (0.0, 0usize);
+        let mut min_s = f64::INFINITY;
+        let mut max_t = 0.0;
         let (mut ise_d, mut ise_r) = (0.0, 0.0);
         let mut suspicious = false;
         let mut sv: Vec<f64> = Vec::with_capacity(n);
@@ -260,13 +310,11 @@ impl FastEval {
             sv.push(ms_i);
             if ms_i < min_s {
                 min_s = ms_i;
-                i_min_s = i;
             }
             let t = l.norm() / ms_i;
             tv.push(t);
             if t > max_t {
                 max_t = t;
-                i_max_t = i;
             }
             let sw = 1.0 / (one_l * w);
             let e_d = self.g[i] * sw;
@@ -280,44 +328,50 @@ impl FastEval {
                 ise_r += self.q[i] * sw.norm_sqr();
             }
         }
-        // the arc at infinity needs |L| < 1 at the top of the grid
-        if prev.norm() < 0.5 || (prev - 1.0).norm() >= 1.0 {
-            out.stable = false;
-            return out;
+        GridPass {
+            last: prev,
+            start,
+            unwrap,
+            suspicious,
+            sv,
+            tv,
+            min_s,
+            max_t,
+            ise_d,
+            ise_r,
         }
+    }
+
+    /// Closed-loop stability from the winding on the grid (the Nyquist count with the arc at
+    /// `w = 0` for the loop's integrators), or from the full analysis where the grid's count is
+    /// not clean (a jump of L between neighbours near -1, or a fractional count).
+    fn stable(&self, p: &Pid, pass: &GridPass) -> bool {
+        let pi = std::f64::consts::PI;
+        let start = pass.start;
         let m0 = self.m0 + usize::from(p.ki != 0.0);
         let arc0 = if m0 == 0 {
             2.0 * (start - pi * (start / pi).round())
         } else {
             -(m0 as f64) * pi
         };
-        let total = 2.0 * (unwrap - start) + arc0 - 2.0 * prev.arg();
+        let total = 2.0 * (pass.unwrap - start) + arc0 - 2.0 * pass.last.arg();
         let z = -total / (2.0 * pi) + self.open_rhp as f64;
         let zr = z.round();
         let mut stable = zr == 0.0 && (z - zr).abs() < 0.1;
-        if suspicious || (z - zr).abs() >= 0.1 {
+        if pass.suspicious || (z - zr).abs() >= 0.1 {
             let lp = OpenLoop {
                 tf: p.feedback_tf().mul(&self.plant.tf),
                 delay: self.plant.delay,
             };
             stable = matches!(crate::analysis::closed_loop_rhp(&lp), Ok(Some(0)));
         }
-        out.stable = stable;
-        if !stable {
-            return out;
-        }
-        // low-frequency piece [0, w0] and the tail
-        let w0 = self.w[0];
-        let l0 = pid_at(p, w0, 1.0, 1.0) * self.g[0];
-        let e0 = (self.g[0] / ((1.0 + l0) * w0)).norm_sqr();
-        out.ise_load = (ise_d + e0 * w0 + self.tail_load) / pi;
-        let er0 = if p.b != 1.0 || p.c != 1.0 {
-            ((1.0 + l0 - self.g[0] * pid_at(p, w0, p.b, p.c)) / ((1.0 + l0) * w0)).norm_sqr()
-        } else {
-            (1.0 / ((1.0 + l0) * w0)).norm_sqr()
-        };
-        // set-point tail: |E_r|^2 = |1 - G C_r S|^2/w^2; beyond w_hi the cross term oscillates
-        // with the delay and averages out, the rest is (1 + |G C_r|^2)/w^2 (exact when delay-free)
+        stable
+    }
+
+    /// The set-point ISE beyond the grid: `|E_r|^2 = |1 - G C_r S|^2/w^2`; beyond `w_hi` the
+    /// cross term oscillates with the delay and averages out, the rest is
+    /// `(1 + |G C_r|^2)/w^2` (exact when delay-free). Simpson on a log grid over three decades.
+    fn setpoint_tail(&self, p: &Pid, needs: &Needs) -> f64 {
         let mut tail_r = 1.0 / self.w_hi;
         let (nt, span) = (24usize, 1000f64);
         let ht = span.ln() / nt as f64;
@@ -342,17 +396,27 @@ impl FastEval {
             };
             tail_r += c * ht / 3.0 * w * extra / (w * w);
         }
-        out.ise_setpoint = (ise_r + er0 * w0 + tail_r) / pi;
-        // refine the sensitivity peaks on the exact response
-        let lw = |w: f64| pid_at(p, w, 1.0, 1.0) * self.plant.freq_response(w);
+        tail_r
+    }
+
+    /// Every local peak of |S| and |T| separately, refined on the exact response (the
+    /// constraint `Ms <= bound` is the smooth family `|S(j w_k)| <= bound` over the local peaks
+    /// w_k, sorted by frequency); Ms, Mt and rho into `out`.
+    fn peaks(
+        &self,
+        pass: &GridPass,
+        needs: &Needs,
+        lw: &dyn Fn(f64) -> Complex64,
+        out: &mut LoopFigures,
+    ) {
+        let n = self.w.len();
+        let (sv, tv) = (&pass.sv, &pass.tv);
         let bracket = |i: usize| {
             (
                 self.w[i.saturating_sub(1)].ln(),
                 self.w[(i + 1).min(n - 1)].ln(),
             )
         };
-        // every local peak of |S| and |T| separately (the constraint `Ms <= bound` is the
-        // smooth family `|S(j w_k)| <= bound` over the local peaks w_k, sorted by frequency)
         let local = |v: &[f64], minimum: bool| -> Vec<usize> {
             let better = |a: f64, b: f64| if minimum { a <= b } else { a >= b };
             let mut idx: Vec<usize> = (1..n - 1)
@@ -369,20 +433,18 @@ impl FastEval {
             idx.truncate(PEAKS);
             idx
         };
-        let mut s_peaks: Vec<(f64, f64)> = local(&sv, true)
+        let mut s_peaks: Vec<(f64, f64)> = local(sv, true)
             .into_iter()
             .take(if needs.s_peaks { PEAKS } else { 1 })
-            .into_iter()
             .map(|i| {
                 let (a, b) = bracket(i);
                 let (x, v) = crate::numeric::brent_min(|x| (1.0 + lw(x.exp())).norm(), a, b, 1e-9);
                 (x, 1.0 / v.min(sv[i]))
             })
             .collect();
-        let mut t_peaks: Vec<(f64, f64)> = local(&tv, false)
+        let mut t_peaks: Vec<(f64, f64)> = local(tv, false)
             .into_iter()
             .take(if needs.t_peaks { PEAKS } else { 1 })
-            .into_iter()
             .map(|i| {
                 let (a, b) = bracket(i);
                 let (x, v) = crate::numeric::brent_min(
@@ -399,19 +461,14 @@ impl FastEval {
             .collect();
         s_peaks.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal));
         t_peaks.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal));
-        let ms = s_peaks.iter().map(|p| p.1).fold(1.0 / min_s, f64::max);
+        let ms = s_peaks.iter().map(|p| p.1).fold(1.0 / pass.min_s, f64::max);
         out.ms = ms;
         out.rho = 1.0 / ms;
-        out.mt = t_peaks.iter().map(|p| p.1).fold(max_t, f64::max);
+        out.mt = t_peaks.iter().map(|p| p.1).fold(pass.max_t, f64::max);
         for k in 0..PEAKS {
             out.s_peaks[k] = s_peaks.get(k).map_or(0.0, |p| p.1);
             out.t_peaks[k] = t_peaks.get(k).map_or(0.0, |p| p.1);
         }
-        let _ = (i_min_s, i_max_t);
-        if need_margins {
-            self.margins(p, &lw, &mut out);
-        }
-        out
     }
 
     /// The critical multipliers `1/|L|` at every phase crossing of the loop (w = 0 included

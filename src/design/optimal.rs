@@ -814,7 +814,6 @@ mod gradient_checks {
             }
         }
         assert!(points >= 6, "{plant}: only {points} points checked");
-        eprintln!("{plant} {cons:?}: {compared} gradients at {points} points, worst relative error {worst:.2e}");
         compared
     }
 

@@ -175,13 +175,6 @@ struct Native {
     model: String,
 }
 
-fn na(rule: Rule, reason: impl Into<String>) -> Result<TuneOutcome, TuneError> {
-    Ok(TuneOutcome::NotApplicable {
-        rule,
-        reason: reason.into(),
-    })
-}
-
 /// An FOPDT model of the plant: exact or half rule, else fitted to the static gain and the
 /// ultimate point (`|G(j wu)| = K/sqrt(1 + tau^2 wu^2)`, phase `-pi`).
 pub fn fopdt_model(g: &Plant) -> Result<Reduced, String> {
@@ -302,403 +295,20 @@ fn tune_signed(
     o: &TuneOptions,
     flip: bool,
 ) -> Result<TuneOutcome, TuneError> {
-    let class = g.class();
-    let unstable = class == PlantClass::Unstable;
-    let s = o.structure;
-    let inf = f64::INFINITY;
-    let native: Native = match rule {
-        Rule::ZnUltimate | Rule::TyreusLuyben => {
-            if unstable {
-                return na(
-                    rule,
-                    "ultimate-cycle rules are for open-loop stable or integrating plants",
-                );
-            }
-            let (ku, pu) = match ultimate(g) {
-                Ok(x) => x,
-                Err(e) => return na(rule, e),
-            };
-            let (kc, ti, td) = if rule == Rule::ZnUltimate {
-                zn_cycle(s, ku, pu)
-            } else {
-                match s {
-                    Structure::P => {
-                        return na(rule, "Tyreus-Luyben gives PI and PID settings only")
-                    }
-                    Structure::Pi => (ku / 3.2, 2.2 * pu, 0.0),
-                    Structure::Pid => (ku / 2.2, 2.2 * pu, pu / 6.3),
-                }
-            };
-            Native {
-                form: PidForm::Ideal,
-                kc,
-                ti,
-                td,
-                model: format!("ultimate point of the plant: Ku = {ku:.6}, Pu = {pu:.6}"),
-            }
-        }
-        Rule::AhRelay => {
-            if unstable {
-                return na(rule, "the relay auto-tuner's Ziegler-Nichols settings are for open-loop stable or integrating plants");
-            }
-            let (_, pu_est) = match ultimate(g) {
-                Ok(x) => x,
-                Err(e) => return na(rule, e),
-            };
-            let relay = Relay::symmetric(1.0);
-            let dt = (pu_est / 2000.0).min(if g.delay > 0.0 {
-                g.delay / 20.0
-            } else {
-                f64::INFINITY
-            });
-            let dt = if g.delay > 0.0 {
-                g.delay / (g.delay / dt).ceil()
-            } else {
-                dt
-            };
-            let slow = g
-                .poles()
-                .iter()
-                .filter(|p| p.norm() > 0.0)
-                .map(|p| 1.0 / p.norm())
-                .fold(0.0, f64::max);
-            let duration = 20.0 * pu_est + 5.0 * slow;
-            let samples = duration / dt;
-            let cap = (RELAY_RULE_SAMPLES as f64).min(crate::limits::max_samples() as f64);
-            if !(samples <= cap) {
-                return na(
-                    rule,
-                    format!(
-                        "the simulated relay test would need {samples:.3e} samples (Pu = {pu_est:.3e} s against a slowest lag of {slow:.3e} s), more than the rule's limit of {cap}"
-                    ),
-                );
-            }
-            let rec =
-                relay_test(g, &relay, duration, dt, 0.0, 1).map_err(|_| TuneError::Invalid {
-                    field: "relay",
-                    value: dt,
-                    reason: "relay simulation failed",
-                })?;
-            let lc = match rec.limit_cycle(&relay) {
-                Some(lc) => lc,
-                None => return na(rule, "the relay test gave no sustained oscillation"),
-            };
-            let (kc, ti, td) = zn_cycle(s, lc.ultimate_gain, lc.period);
-            Native {
-                form: PidForm::Ideal,
-                kc,
-                ti,
-                td,
-                model: format!(
-                    "simulated relay test h = 1: a = {:.6}, Pu = {:.6}, Ku = 4h/(pi a) = {:.6}",
-                    lc.amplitude, lc.period, lc.ultimate_gain
-                ),
-            }
-        }
-        Rule::AhPhaseMargin => {
-            if unstable {
-                return na(rule, "the phase-margin design at the ultimate point needs a stable or integrating plant");
-            }
-            let pm = o.phase_margin_deg.to_radians();
-            let a = match analyze_plant(g) {
-                Ok(a) => a,
-                Err(e) => return na(rule, e.to_string()),
-            };
-            let (wu, ku) = match (a.ultimate_frequency, a.ultimate_gain) {
-                (Some(w), Some(k)) => (w, k),
-                _ => return na(rule, "the plant has no ultimate point"),
-            };
-            match s {
-                Structure::Pid => {
-                    let x = 0.5 * (pm.tan() + (pm.tan().powi(2) + 1.0).sqrt());
-                    let td = x / wu;
-                    Native {
-                        form: PidForm::Ideal,
-                        kc: ku * pm.cos(),
-                        ti: 4.0 * td,
-                        td,
-                        model: format!("ultimate point: Ku = {ku:.6}, wu = {wu:.6}"),
-                    }
-                }
-                Structure::Pi | Structure::P => {
-                    // crossover where arg G = -180 + pm + lag of the PI (Ti = 4/wc: atan(1/4))
-                    let lag = if s == Structure::Pi {
-                        (0.25f64).atan()
-                    } else {
-                        0.0
-                    };
-                    let target = -PI + pm + lag;
-                    let f = |w: f64| {
-                        // unwrapped phase: continuous from low frequency
-                        phase_unwrapped(g, w) - target
-                    };
-                    let (lo, hi) = (wu * 1e-4, wu);
-                    if f(lo) * f(hi) > 0.0 {
-                        return na(rule, "no frequency with the required plant phase");
-                    }
-                    let wc = crate::numeric::find_root(
-                        |x| f(x.exp()),
-                        lo.ln(),
-                        hi.ln(),
-                        f(lo),
-                        f(hi),
-                        1e-13,
-                    )
-                    .exp();
-                    let mag = g.freq_response(wc).norm();
-                    if s == Structure::Pi {
-                        Native {
-                            form: PidForm::Ideal,
-                            kc: 1.0 / (mag * (1.0f64 + 1.0 / 16.0).sqrt()),
-                            ti: 4.0 / wc,
-                            td: 0.0,
-                            model: format!("plant frequency response at wc = {wc:.6}"),
-                        }
-                    } else {
-                        Native {
-                            form: PidForm::Ideal,
-                            kc: 1.0 / mag,
-                            ti: inf,
-                            td: 0.0,
-                            model: format!("plant frequency response at wc = {wc:.6}"),
-                        }
-                    }
-                }
-            }
-        }
-        Rule::ZnStep => {
-            let m = match fopdt_model(g) {
-                Ok(m) => m,
-                Err(e) => return na(rule, e),
-            };
-            let a = match m.kind {
-                ReducedKind::Fopdt => m.gain * m.theta / m.tau1,
-                ReducedKind::Ipdt => m.gain * m.theta,
-                _ => {
-                    return na(
-                        rule,
-                        "the reaction-curve rules need an FOPDT or integrating model",
-                    )
-                }
-            };
-            if m.theta <= 0.0 {
-                return na(
-                    rule,
-                    "the reaction-curve rules need a delay (a = K theta/tau = 0)",
-                );
-            }
-            let th = m.theta;
-            let (kc, ti, td) = match s {
-                Structure::P => (1.0 / a, inf, 0.0),
-                Structure::Pi => (0.9 / a, th / 0.3, 0.0),
-                Structure::Pid => (1.2 / a, 2.0 * th, 0.5 * th),
-            };
-            Native {
-                form: PidForm::Ideal,
-                kc,
-                ti,
-                td,
-                model: describe(&m),
-            }
-        }
-        Rule::Imc => {
-            let m = match fopdt_model(g) {
-                Ok(m) if m.kind == ReducedKind::Fopdt => m,
-                Ok(_) => return na(rule, "the Rivera-Morari-Skogestad IMC-PID rules are for FOPDT models (use lee or simc for integrating plants)"),
-                Err(e) => return na(rule, e),
-            };
-            let (k, tau, th) = (m.gain, m.tau1, m.theta);
-            match s {
-                Structure::P => return na(rule, "IMC gives PI and PID settings"),
-                Structure::Pi => {
-                    let lam = o.lambda.unwrap_or((1.7 * th).max(0.1 * tau));
-                    Native {
-                        form: PidForm::Ideal,
-                        kc: (2.0 * tau + th) / (2.0 * k * lam),
-                        ti: tau + th / 2.0,
-                        td: 0.0,
-                        model: format!("{} ; lambda = {lam}", describe(&m)),
-                    }
-                }
-                Structure::Pid => {
-                    let lam = o.lambda.unwrap_or((0.8 * th).max(0.1 * tau));
-                    Native {
-                        form: PidForm::Ideal,
-                        kc: (2.0 * tau + th) / (k * (2.0 * lam + th)),
-                        ti: tau + th / 2.0,
-                        td: tau * th / (2.0 * tau + th),
-                        model: format!("{} ; lambda = {lam}", describe(&m)),
-                    }
-                }
-            }
-        }
-        Rule::Simc => {
-            let order = if s == Structure::Pid { 2 } else { 1 };
-            let m = match half_rule(g, order) {
-                Ok(m) => m,
-                Err(e) => return na(rule, e.to_string()),
-            };
-            let tc = o.tau_c.unwrap_or(m.theta);
-            if tc + m.theta <= 0.0 {
-                return na(rule, "theta = 0: SIMC needs tau_c > 0 (give --tau-c)");
-            }
-            let model = format!("{} ; tau_c = {tc}", describe(&m));
-            let d = tc + m.theta;
-            match m.kind {
-                ReducedKind::Fopdt | ReducedKind::Sopdt => {
-                    let kc = m.tau1 / (m.gain * d);
-                    let ti = if s == Structure::P {
-                        inf
-                    } else {
-                        m.tau1.min(4.0 * d)
-                    };
-                    let td = if s == Structure::Pid { m.tau2 } else { 0.0 };
-                    Native {
-                        form: PidForm::Series,
-                        kc,
-                        ti,
-                        td,
-                        model,
-                    }
-                }
-                ReducedKind::Ipdt | ReducedKind::IntegratingLag => {
-                    let kc = 1.0 / (m.gain * d);
-                    let ti = if s == Structure::P { inf } else { 4.0 * d };
-                    let td = if s == Structure::Pid { m.tau2 } else { 0.0 };
-                    Native {
-                        form: PidForm::Series,
-                        kc,
-                        ti,
-                        td,
-                        model,
-                    }
-                }
-                ReducedKind::DoubleIntegrator => {
-                    if s != Structure::Pid {
-                        return na(rule, "a double integrator needs PID (SIMC)");
-                    }
-                    Native {
-                        form: PidForm::Series,
-                        kc: 1.0 / (4.0 * m.gain * d * d),
-                        ti: 4.0 * d,
-                        td: 4.0 * d,
-                        model,
-                    }
-                }
-                ReducedKind::UnstableFopdt => {
-                    return na(rule, "SIMC is not defined for unstable plants")
-                }
-            }
-        }
-        Rule::Amigo => {
-            let m = match fopdt_model(g) {
-                Ok(m) => m,
-                Err(e) => return na(rule, e),
-            };
-            let (k, t, l) = (m.gain, m.tau1, m.theta);
-            if l <= 0.0 {
-                return na(rule, "AMIGO needs a delay (L > 0)");
-            }
-            let model = describe(&m);
-            match (m.kind, s) {
-                (_, Structure::P) => return na(rule, "AMIGO gives PI and PID settings"),
-                (ReducedKind::Fopdt, Structure::Pi) => {
-                    let kc = 0.15 / k + (0.35 - l * t / (l + t).powi(2)) * t / (k * l);
-                    let ti = 0.35 * l + 13.0 * l * t * t / (t * t + 12.0 * l * t + 7.0 * l * l);
-                    Native {
-                        form: PidForm::Ideal,
-                        kc,
-                        ti,
-                        td: 0.0,
-                        model,
-                    }
-                }
-                (ReducedKind::Fopdt, Structure::Pid) => {
-                    let kc = (0.2 + 0.45 * t / l) / k;
-                    let ti = (0.4 * l + 0.8 * t) / (l + 0.1 * t) * l;
-                    let td = 0.5 * l * t / (0.3 * l + t);
-                    Native {
-                        form: PidForm::Ideal,
-                        kc,
-                        ti,
-                        td,
-                        model,
-                    }
-                }
-                (ReducedKind::Ipdt, Structure::Pi) => Native {
-                    form: PidForm::Ideal,
-                    kc: 0.35 / (k * l),
-                    ti: 13.4 * l,
-                    td: 0.0,
-                    model,
-                },
-                (ReducedKind::Ipdt, Structure::Pid) => Native {
-                    form: PidForm::Ideal,
-                    kc: 0.45 / (k * l),
-                    ti: 8.0 * l,
-                    td: 0.5 * l,
-                    model,
-                },
-                _ => return na(rule, "AMIGO needs an FOPDT or integrating model"),
-            }
-        }
-        Rule::Lee => {
-            if s == Structure::P {
-                return na(rule, "Lee et al. give PI and PID settings");
-            }
-            // the model: stable -> FOPDT; integrating -> IPDT; unstable -> unstable FOPDT
-            let m =
-                if unstable {
-                    match as_unstable_fopdt(g) {
-                        Some(m) => m,
-                        None => return na(
-                            rule,
-                            "Lee et al. (2000) treat unstable FOPDT plants; this plant is not one",
-                        ),
-                    }
-                } else {
-                    match fopdt_model(g) {
-                        Ok(m) if matches!(m.kind, ReducedKind::Fopdt | ReducedKind::Ipdt) => m,
-                        Ok(_) => return na(rule, "no FOPDT or integrating model"),
-                        Err(e) => return na(rule, e),
-                    }
-                };
-            let mp = m.to_plant().map_err(|_| TuneError::Invalid {
-                field: "model",
-                value: m.theta,
-                reason: "invalid reduced model",
-            })?;
-            let scale = if m.kind == ReducedKind::Ipdt {
-                m.theta
-            } else {
-                m.theta.max(0.1 * m.tau1)
-            };
-            let lam = o.lambda.unwrap_or(if scale > 0.0 { scale } else { 1.0 });
-            let r = if s == Structure::Pid { 2 } else { 1 };
-            let d = match crate::design::imc::design(&mp, lam, r, None) {
-                Ok(d) => d,
-                Err(e) => return na(rule, e.to_string()),
-            };
-            let (kc, ti, td) = d.pid();
-            if !(ti > 0.0) || !kc.is_finite() {
-                return na(
-                    rule,
-                    format!("lambda = {lam} gives a non-positive integral time (Ti = {ti})"),
-                );
-            }
-            let td = if s == Structure::Pid {
-                td.max(0.0)
-            } else {
-                0.0
-            };
-            Native {
-                form: PidForm::Ideal,
-                kc,
-                ti,
-                td,
-                model: format!("{} ; lambda = {lam}, alpha = {}", describe(&m), d.alpha()),
-            }
-        }
+    let native = match rule {
+        Rule::ZnUltimate | Rule::TyreusLuyben => ultimate_cycle_rule(g, rule, o),
+        Rule::AhRelay => ah_relay_rule(g, rule, o),
+        Rule::AhPhaseMargin => ah_phase_margin_rule(g, rule, o),
+        Rule::ZnStep => reaction_curve_rule(g, rule, o),
+        Rule::Imc => imc_rule(g, rule, o),
+        Rule::Simc => simc_rule(g, rule, o),
+        Rule::Amigo => amigo_rule(g, rule, o),
+        Rule::Lee => lee_rule(g, rule, o),
+    };
+    let native = match native {
+        Ok(n) => n,
+        Err(NoSettings::Outcome(out)) => return Ok(out),
+        Err(NoSettings::Error(e)) => return Err(e),
     };
     let native = if flip {
         Native {
@@ -713,6 +323,466 @@ fn tune_signed(
         native
     };
     finish(rule, o, native)
+}
+
+/// Why a rule gives no settings: not applicable to the plant (an outcome), or an error.
+enum NoSettings {
+    Outcome(TuneOutcome),
+    Error(TuneError),
+}
+
+impl From<TuneError> for NoSettings {
+    fn from(e: TuneError) -> Self {
+        NoSettings::Error(e)
+    }
+}
+
+/// The rule does not apply, with the reason.
+fn na(rule: Rule, reason: impl Into<String>) -> Result<Native, NoSettings> {
+    Err(NoSettings::Outcome(TuneOutcome::NotApplicable {
+        rule,
+        reason: reason.into(),
+    }))
+}
+
+/// Ziegler-Nichols ultimate-cycle and Tyreus-Luyben settings from the exact ultimate point.
+fn ultimate_cycle_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    let unstable = g.class() == PlantClass::Unstable;
+    Ok({
+        if unstable {
+            return na(
+                rule,
+                "ultimate-cycle rules are for open-loop stable or integrating plants",
+            );
+        }
+        let (ku, pu) = match ultimate(g) {
+            Ok(x) => x,
+            Err(e) => return na(rule, e),
+        };
+        let (kc, ti, td) = if rule == Rule::ZnUltimate {
+            zn_cycle(s, ku, pu)
+        } else {
+            match s {
+                Structure::P => return na(rule, "Tyreus-Luyben gives PI and PID settings only"),
+                Structure::Pi => (ku / 3.2, 2.2 * pu, 0.0),
+                Structure::Pid => (ku / 2.2, 2.2 * pu, pu / 6.3),
+            }
+        };
+        Native {
+            form: PidForm::Ideal,
+            kc,
+            ti,
+            td,
+            model: format!("ultimate point of the plant: Ku = {ku:.6}, Pu = {pu:.6}"),
+        }
+    })
+}
+
+/// Astrom-Hagglund relay auto-tuner: Ziegler-Nichols settings from a simulated relay test's limit cycle.
+fn ah_relay_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    let unstable = g.class() == PlantClass::Unstable;
+    Ok({
+        if unstable {
+            return na(rule, "the relay auto-tuner's Ziegler-Nichols settings are for open-loop stable or integrating plants");
+        }
+        let (_, pu_est) = match ultimate(g) {
+            Ok(x) => x,
+            Err(e) => return na(rule, e),
+        };
+        let relay = Relay::symmetric(1.0);
+        let dt = (pu_est / 2000.0).min(if g.delay > 0.0 {
+            g.delay / 20.0
+        } else {
+            f64::INFINITY
+        });
+        let dt = if g.delay > 0.0 {
+            g.delay / (g.delay / dt).ceil()
+        } else {
+            dt
+        };
+        let slow = g
+            .poles()
+            .iter()
+            .filter(|p| p.norm() > 0.0)
+            .map(|p| 1.0 / p.norm())
+            .fold(0.0, f64::max);
+        let duration = 20.0 * pu_est + 5.0 * slow;
+        let samples = duration / dt;
+        let cap = (RELAY_RULE_SAMPLES as f64).min(crate::limits::max_samples() as f64);
+        if !(samples <= cap) {
+            return na(
+                    rule,
+                    format!(
+                        "the simulated relay test would need {samples:.3e} samples (Pu = {pu_est:.3e} s against a slowest lag of {slow:.3e} s), more than the rule's limit of {cap}"
+                    ),
+                );
+        }
+        let rec = relay_test(g, &relay, duration, dt, 0.0, 1).map_err(|_| TuneError::Invalid {
+            field: "relay",
+            value: dt,
+            reason: "relay simulation failed",
+        })?;
+        let lc = match rec.limit_cycle(&relay) {
+            Some(lc) => lc,
+            None => return na(rule, "the relay test gave no sustained oscillation"),
+        };
+        let (kc, ti, td) = zn_cycle(s, lc.ultimate_gain, lc.period);
+        Native {
+            form: PidForm::Ideal,
+            kc,
+            ti,
+            td,
+            model: format!(
+                "simulated relay test h = 1: a = {:.6}, Pu = {:.6}, Ku = 4h/(pi a) = {:.6}",
+                lc.amplitude, lc.period, lc.ultimate_gain
+            ),
+        }
+    })
+}
+
+/// Astrom-Hagglund phase-margin design at the ultimate point (PID) or at the crossover with the required plant phase (PI, P).
+fn ah_phase_margin_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    let unstable = g.class() == PlantClass::Unstable;
+    let inf = f64::INFINITY;
+    Ok({
+        if unstable {
+            return na(
+                rule,
+                "the phase-margin design at the ultimate point needs a stable or integrating plant",
+            );
+        }
+        let pm = o.phase_margin_deg.to_radians();
+        let a = match analyze_plant(g) {
+            Ok(a) => a,
+            Err(e) => return na(rule, e.to_string()),
+        };
+        let (wu, ku) = match (a.ultimate_frequency, a.ultimate_gain) {
+            (Some(w), Some(k)) => (w, k),
+            _ => return na(rule, "the plant has no ultimate point"),
+        };
+        match s {
+            Structure::Pid => {
+                let x = 0.5 * (pm.tan() + (pm.tan().powi(2) + 1.0).sqrt());
+                let td = x / wu;
+                Native {
+                    form: PidForm::Ideal,
+                    kc: ku * pm.cos(),
+                    ti: 4.0 * td,
+                    td,
+                    model: format!("ultimate point: Ku = {ku:.6}, wu = {wu:.6}"),
+                }
+            }
+            Structure::Pi | Structure::P => {
+                // crossover where arg G = -180 + pm + lag of the PI (Ti = 4/wc: atan(1/4))
+                let lag = if s == Structure::Pi {
+                    (0.25f64).atan()
+                } else {
+                    0.0
+                };
+                let target = -PI + pm + lag;
+                let f = |w: f64| {
+                    // unwrapped phase: continuous from low frequency
+                    phase_unwrapped(g, w) - target
+                };
+                let (lo, hi) = (wu * 1e-4, wu);
+                if f(lo) * f(hi) > 0.0 {
+                    return na(rule, "no frequency with the required plant phase");
+                }
+                let wc = crate::numeric::find_root(
+                    |x| f(x.exp()),
+                    lo.ln(),
+                    hi.ln(),
+                    f(lo),
+                    f(hi),
+                    1e-13,
+                )
+                .exp();
+                let mag = g.freq_response(wc).norm();
+                if s == Structure::Pi {
+                    Native {
+                        form: PidForm::Ideal,
+                        kc: 1.0 / (mag * (1.0f64 + 1.0 / 16.0).sqrt()),
+                        ti: 4.0 / wc,
+                        td: 0.0,
+                        model: format!("plant frequency response at wc = {wc:.6}"),
+                    }
+                } else {
+                    Native {
+                        form: PidForm::Ideal,
+                        kc: 1.0 / mag,
+                        ti: inf,
+                        td: 0.0,
+                        model: format!("plant frequency response at wc = {wc:.6}"),
+                    }
+                }
+            }
+        }
+    })
+}
+
+/// Ziegler-Nichols reaction-curve (step-response) settings from the FOPDT or IPDT model.
+fn reaction_curve_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    let inf = f64::INFINITY;
+    Ok({
+        let m = match fopdt_model(g) {
+            Ok(m) => m,
+            Err(e) => return na(rule, e),
+        };
+        let a = match m.kind {
+            ReducedKind::Fopdt => m.gain * m.theta / m.tau1,
+            ReducedKind::Ipdt => m.gain * m.theta,
+            _ => {
+                return na(
+                    rule,
+                    "the reaction-curve rules need an FOPDT or integrating model",
+                )
+            }
+        };
+        if m.theta <= 0.0 {
+            return na(
+                rule,
+                "the reaction-curve rules need a delay (a = K theta/tau = 0)",
+            );
+        }
+        let th = m.theta;
+        let (kc, ti, td) = match s {
+            Structure::P => (1.0 / a, inf, 0.0),
+            Structure::Pi => (0.9 / a, th / 0.3, 0.0),
+            Structure::Pid => (1.2 / a, 2.0 * th, 0.5 * th),
+        };
+        Native {
+            form: PidForm::Ideal,
+            kc,
+            ti,
+            td,
+            model: describe(&m),
+        }
+    })
+}
+
+/// Rivera-Morari-Skogestad IMC-PID settings for an FOPDT model.
+fn imc_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    Ok({
+        let m = match fopdt_model(g) {
+                Ok(m) if m.kind == ReducedKind::Fopdt => m,
+                Ok(_) => return na(rule, "the Rivera-Morari-Skogestad IMC-PID rules are for FOPDT models (use lee or simc for integrating plants)"),
+                Err(e) => return na(rule, e),
+            };
+        let (k, tau, th) = (m.gain, m.tau1, m.theta);
+        match s {
+            Structure::P => return na(rule, "IMC gives PI and PID settings"),
+            Structure::Pi => {
+                let lam = o.lambda.unwrap_or((1.7 * th).max(0.1 * tau));
+                Native {
+                    form: PidForm::Ideal,
+                    kc: (2.0 * tau + th) / (2.0 * k * lam),
+                    ti: tau + th / 2.0,
+                    td: 0.0,
+                    model: format!("{} ; lambda = {lam}", describe(&m)),
+                }
+            }
+            Structure::Pid => {
+                let lam = o.lambda.unwrap_or((0.8 * th).max(0.1 * tau));
+                Native {
+                    form: PidForm::Ideal,
+                    kc: (2.0 * tau + th) / (k * (2.0 * lam + th)),
+                    ti: tau + th / 2.0,
+                    td: tau * th / (2.0 * tau + th),
+                    model: format!("{} ; lambda = {lam}", describe(&m)),
+                }
+            }
+        }
+    })
+}
+
+/// Skogestad's SIMC settings (series form) from the half-rule model.
+fn simc_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    let inf = f64::INFINITY;
+    Ok({
+        let order = if s == Structure::Pid { 2 } else { 1 };
+        let m = match half_rule(g, order) {
+            Ok(m) => m,
+            Err(e) => return na(rule, e.to_string()),
+        };
+        let tc = o.tau_c.unwrap_or(m.theta);
+        if tc + m.theta <= 0.0 {
+            return na(rule, "theta = 0: SIMC needs tau_c > 0 (give --tau-c)");
+        }
+        let model = format!("{} ; tau_c = {tc}", describe(&m));
+        let d = tc + m.theta;
+        match m.kind {
+            ReducedKind::Fopdt | ReducedKind::Sopdt => {
+                let kc = m.tau1 / (m.gain * d);
+                let ti = if s == Structure::P {
+                    inf
+                } else {
+                    m.tau1.min(4.0 * d)
+                };
+                let td = if s == Structure::Pid { m.tau2 } else { 0.0 };
+                Native {
+                    form: PidForm::Series,
+                    kc,
+                    ti,
+                    td,
+                    model,
+                }
+            }
+            ReducedKind::Ipdt | ReducedKind::IntegratingLag => {
+                let kc = 1.0 / (m.gain * d);
+                let ti = if s == Structure::P { inf } else { 4.0 * d };
+                let td = if s == Structure::Pid { m.tau2 } else { 0.0 };
+                Native {
+                    form: PidForm::Series,
+                    kc,
+                    ti,
+                    td,
+                    model,
+                }
+            }
+            ReducedKind::DoubleIntegrator => {
+                if s != Structure::Pid {
+                    return na(rule, "a double integrator needs PID (SIMC)");
+                }
+                Native {
+                    form: PidForm::Series,
+                    kc: 1.0 / (4.0 * m.gain * d * d),
+                    ti: 4.0 * d,
+                    td: 4.0 * d,
+                    model,
+                }
+            }
+            ReducedKind::UnstableFopdt => {
+                return na(rule, "SIMC is not defined for unstable plants")
+            }
+        }
+    })
+}
+
+/// AMIGO settings (Astrom-Hagglund) for FOPDT and integrating models.
+fn amigo_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    Ok({
+        let m = match fopdt_model(g) {
+            Ok(m) => m,
+            Err(e) => return na(rule, e),
+        };
+        let (k, t, l) = (m.gain, m.tau1, m.theta);
+        if l <= 0.0 {
+            return na(rule, "AMIGO needs a delay (L > 0)");
+        }
+        let model = describe(&m);
+        match (m.kind, s) {
+            (_, Structure::P) => return na(rule, "AMIGO gives PI and PID settings"),
+            (ReducedKind::Fopdt, Structure::Pi) => {
+                let kc = 0.15 / k + (0.35 - l * t / (l + t).powi(2)) * t / (k * l);
+                let ti = 0.35 * l + 13.0 * l * t * t / (t * t + 12.0 * l * t + 7.0 * l * l);
+                Native {
+                    form: PidForm::Ideal,
+                    kc,
+                    ti,
+                    td: 0.0,
+                    model,
+                }
+            }
+            (ReducedKind::Fopdt, Structure::Pid) => {
+                let kc = (0.2 + 0.45 * t / l) / k;
+                let ti = (0.4 * l + 0.8 * t) / (l + 0.1 * t) * l;
+                let td = 0.5 * l * t / (0.3 * l + t);
+                Native {
+                    form: PidForm::Ideal,
+                    kc,
+                    ti,
+                    td,
+                    model,
+                }
+            }
+            (ReducedKind::Ipdt, Structure::Pi) => Native {
+                form: PidForm::Ideal,
+                kc: 0.35 / (k * l),
+                ti: 13.4 * l,
+                td: 0.0,
+                model,
+            },
+            (ReducedKind::Ipdt, Structure::Pid) => Native {
+                form: PidForm::Ideal,
+                kc: 0.45 / (k * l),
+                ti: 8.0 * l,
+                td: 0.5 * l,
+                model,
+            },
+            _ => return na(rule, "AMIGO needs an FOPDT or integrating model"),
+        }
+    })
+}
+
+/// Lee et al. (2000) IMC-based PID from the FOPDT, IPDT or unstable FOPDT model.
+fn lee_rule(g: &Plant, rule: Rule, o: &TuneOptions) -> Result<Native, NoSettings> {
+    let s = o.structure;
+    let unstable = g.class() == PlantClass::Unstable;
+    Ok({
+        if s == Structure::P {
+            return na(rule, "Lee et al. give PI and PID settings");
+        }
+        // the model: stable -> FOPDT; integrating -> IPDT; unstable -> unstable FOPDT
+        let m = if unstable {
+            match as_unstable_fopdt(g) {
+                Some(m) => m,
+                None => {
+                    return na(
+                        rule,
+                        "Lee et al. (2000) treat unstable FOPDT plants; this plant is not one",
+                    )
+                }
+            }
+        } else {
+            match fopdt_model(g) {
+                Ok(m) if matches!(m.kind, ReducedKind::Fopdt | ReducedKind::Ipdt) => m,
+                Ok(_) => return na(rule, "no FOPDT or integrating model"),
+                Err(e) => return na(rule, e),
+            }
+        };
+        let mp = m.to_plant().map_err(|_| TuneError::Invalid {
+            field: "model",
+            value: m.theta,
+            reason: "invalid reduced model",
+        })?;
+        let scale = if m.kind == ReducedKind::Ipdt {
+            m.theta
+        } else {
+            m.theta.max(0.1 * m.tau1)
+        };
+        let lam = o.lambda.unwrap_or(if scale > 0.0 { scale } else { 1.0 });
+        let r = if s == Structure::Pid { 2 } else { 1 };
+        let d = match crate::design::imc::design(&mp, lam, r, None) {
+            Ok(d) => d,
+            Err(e) => return na(rule, e.to_string()),
+        };
+        let (kc, ti, td) = d.pid();
+        if !(ti > 0.0) || !kc.is_finite() {
+            return na(
+                rule,
+                format!("lambda = {lam} gives a non-positive integral time (Ti = {ti})"),
+            );
+        }
+        let td = if s == Structure::Pid {
+            td.max(0.0)
+        } else {
+            0.0
+        };
+        Native {
+            form: PidForm::Ideal,
+            kc,
+            ti,
+            td,
+            model: format!("{} ; lambda = {lam}, alpha = {}", describe(&m), d.alpha()),
+        }
+    })
 }
 
 /// Continuous phase of the plant from low frequency (rad).

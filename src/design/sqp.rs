@@ -174,47 +174,17 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
     let mut stopped = false;
     for _ in 0..max_iter {
         iters += 1;
-        // QP: min 1/2 d'Bd + gf'd  s.t. gg d <= -g, |d_j| <= delta
-        let p_upper: Vec<Vec<f64>> = (0..n)
-            .map(|i| {
-                (0..n)
-                    .map(|j| if j >= i { bm[i][j] } else { 0.0 })
-                    .collect()
-            })
-            .collect();
-        let pm = CscMatrix::from(&p_upper);
-        let mut rows: Vec<Vec<f64>> = gg.clone();
-        let mut b: Vec<f64> = g.iter().map(|v| -v).collect();
-        for j in 0..n {
-            let mut r = vec![0.0; n];
-            r[j] = 1.0;
-            rows.push(r.clone());
-            b.push(delta);
-            r[j] = -1.0;
-            rows.push(r);
-            b.push(delta);
-        }
-        let am = CscMatrix::from(&rows);
-        let cones = [NonnegativeConeT(m + 2 * n)];
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .build()
-            .ok()?;
-        let mut solver = DefaultSolver::new(&pm, &gf, &am, &b, &cones, settings).ok()?;
-        solver.solve();
-        let (d, z) = match solver.solution.status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                (solver.solution.x.clone(), solver.solution.z[..m].to_vec())
+        let Some(step) = qp_step(&bm, &gf, &gg, &g, delta) else {
+            return None;
+        };
+        let Some((d, z)) = step else {
+            // linearised constraints inconsistent inside the box: shrink and retry
+            delta *= 0.25;
+            if delta < 1e-10 {
+                stopped = true;
+                break;
             }
-            _ => {
-                // linearised constraints inconsistent inside the box: shrink and retry
-                delta *= 0.25;
-                if delta < 1e-10 {
-                    stopped = true;
-                    break;
-                }
-                continue;
-            }
+            continue;
         };
         let dn = d.iter().map(|v| v.abs()).fold(0.0, f64::max);
         if dn < 1e-10 {
@@ -222,50 +192,11 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
             break;
         }
         nu = nu.max(1.5 * z.iter().copied().fold(0.0, f64::max));
-        let merit = |f: f64, g: &[f64]| f + nu * g.iter().map(|v| v.max(0.0)).sum::<f64>();
-        let phi0 = merit(f, &g);
+        let merit_at = |f: f64, g: &[f64]| merit(nu, f, g);
+        let phi0 = merit_at(f, &g);
         let dphi = gf.iter().zip(&d).map(|(a, b)| a * b).sum::<f64>()
             - nu * g.iter().map(|v| v.max(0.0)).sum::<f64>();
-        let mut alpha = 1.0;
-        let mut accepted = None;
-        // full step, then a second-order correction onto the curved active constraints (the
-        // remedy for the Maratos effect), then backtracking
-        let xfull: Vec<f64> = x.iter().zip(&d).map(|(a, b)| a + b).collect();
-        if let Some((ft, gt)) = call(&xfull, &mut evals) {
-            if merit(ft, &gt) <= phi0 + 1e-4 * dphi.min(0.0) {
-                accepted = Some((xfull, ft, gt));
-            } else {
-                let act: Vec<usize> = (0..m).filter(|&i| z[i] > 1e-9 || gt[i] > 0.0).collect();
-                if !act.is_empty() {
-                    let k = act.len();
-                    let am = nalgebra::DMatrix::from_fn(k, n, |r, c| gg[act[r]][c]);
-                    let rv = nalgebra::DVector::from_fn(k, |r, _| gt[act[r]]);
-                    let aat = &am * am.transpose();
-                    if let Some(sol) = aat.lu().solve(&rv) {
-                        let corr = am.transpose() * sol;
-                        let xs: Vec<f64> =
-                            xfull.iter().enumerate().map(|(j, v)| v - corr[j]).collect();
-                        if let Some((fs, gs)) = call(&xs, &mut evals) {
-                            if merit(fs, &gs) <= phi0 + 1e-4 * dphi.min(0.0) {
-                                accepted = Some((xs, fs, gs));
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        for _ in 0..10 {
-            if accepted.is_some() {
-                break;
-            }
-            alpha *= 0.5;
-            let xt: Vec<f64> = x.iter().zip(&d).map(|(a, b)| a + alpha * b).collect();
-            if let Some((ft, gt)) = call(&xt, &mut evals) {
-                if merit(ft, &gt) <= phi0 + 1e-4 * alpha * dphi.min(0.0) {
-                    accepted = Some((xt, ft, gt));
-                }
-            }
-        }
+        let (accepted, alpha) = accept_step(&mut call, &mut evals, &x, &d, &z, &gg, nu, phi0, dphi);
         let Some((xn, fnew, gnew)) = accepted else {
             delta *= 0.3;
             if delta < 1e-9 {
@@ -293,31 +224,13 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
         };
         let l1 = lag(&gfn, &ggn);
         let l0 = lag(&gf, &gg);
-        let mut y: Vec<f64> = l1.iter().zip(&l0).map(|(a, b)| a - b).collect();
-        let bs: Vec<f64> = (0..n)
-            .map(|i| (0..n).map(|j| bm[i][j] * s[j]).sum())
-            .collect();
-        let sbs: f64 = s.iter().zip(&bs).map(|(a, b)| a * b).sum();
-        let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
+        let y: Vec<f64> = l1.iter().zip(&l0).map(|(a, b)| a - b).collect();
         if let Some(hx) = exact {
             bm = hx;
-        } else if sbs > 1e-300 {
-            if sy < 0.2 * sbs {
-                let th = 0.8 * sbs / (sbs - sy);
-                for i in 0..n {
-                    y[i] = th * y[i] + (1.0 - th) * bs[i];
-                }
-            }
-            let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
-            if sy > 1e-300 {
-                for i in 0..n {
-                    for j in 0..n {
-                        bm[i][j] += y[i] * y[j] / sy - bs[i] * bs[j] / sbs;
-                    }
-                }
-            }
+        } else {
+            damped_bfgs(&mut bm, &s, y);
         }
-        let small_change = (phi0 - merit(fnew, &gnew)).abs() <= 1e-13 * phi0.abs().max(1e-300);
+        let small_change = (phi0 - merit_at(fnew, &gnew)).abs() <= 1e-13 * phi0.abs().max(1e-300);
         x = xn;
         f = fnew;
         g = gnew;
@@ -336,6 +249,142 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
         evaluations: evals,
         converged: stopped,
     })
+}
+
+/// The L1 merit function `f + nu sum max(g_i, 0)`.
+fn merit(nu: f64, f: f64, g: &[f64]) -> f64 {
+    f + nu * g.iter().map(|v| v.max(0.0)).sum::<f64>()
+}
+
+/// The QP subproblem `min 1/2 d'Bd + gf'd  s.t. gg d <= -g, |d_j| <= delta` (Clarabel): the
+/// step and the constraints' multipliers; `Some(None)` when it has no solution (the linearised
+/// constraints are inconsistent inside the box), `None` when the solver cannot be set up.
+#[allow(clippy::type_complexity)]
+fn qp_step(
+    bm: &[Vec<f64>],
+    gf: &[f64],
+    gg: &[Vec<f64>],
+    g: &[f64],
+    delta: f64,
+) -> Option<Option<(Vec<f64>, Vec<f64>)>> {
+    let (n, m) = (gf.len(), g.len());
+    let p_upper: Vec<Vec<f64>> = (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| if j >= i { bm[i][j] } else { 0.0 })
+                .collect()
+        })
+        .collect();
+    let pm = CscMatrix::from(&p_upper);
+    let mut rows: Vec<Vec<f64>> = gg.to_vec();
+    let mut b: Vec<f64> = g.iter().map(|v| -v).collect();
+    for j in 0..n {
+        let mut r = vec![0.0; n];
+        r[j] = 1.0;
+        rows.push(r.clone());
+        b.push(delta);
+        r[j] = -1.0;
+        rows.push(r);
+        b.push(delta);
+    }
+    let am = CscMatrix::from(&rows);
+    let cones = [NonnegativeConeT(m + 2 * n)];
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .build()
+        .ok()?;
+    let mut solver = DefaultSolver::new(&pm, gf, &am, &b, &cones, settings).ok()?;
+    solver.solve();
+    Some(match solver.solution.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => {
+            Some((solver.solution.x.clone(), solver.solution.z[..m].to_vec()))
+        }
+        _ => None,
+    })
+}
+
+/// A point along the step `d` from `x` that decreases the merit function (Armijo, `1e-4`): the
+/// full step, then a second-order correction onto the curved active constraints (the remedy for
+/// the Maratos effect), then up to ten halvings; the point with its `f` and `g`, and the step
+/// length.
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn accept_step(
+    call: &mut dyn FnMut(&[f64], &mut usize) -> Option<(f64, Vec<f64>)>,
+    evals: &mut usize,
+    x: &[f64],
+    d: &[f64],
+    z: &[f64],
+    gg: &[Vec<f64>],
+    nu: f64,
+    phi0: f64,
+    dphi: f64,
+) -> (Option<(Vec<f64>, f64, Vec<f64>)>, f64) {
+    let (n, m) = (x.len(), z.len());
+    let mut alpha = 1.0;
+    let mut accepted = None;
+    let xfull: Vec<f64> = x.iter().zip(d).map(|(a, b)| a + b).collect();
+    if let Some((ft, gt)) = call(&xfull, evals) {
+        if merit(nu, ft, &gt) <= phi0 + 1e-4 * dphi.min(0.0) {
+            accepted = Some((xfull, ft, gt));
+        } else {
+            let act: Vec<usize> = (0..m).filter(|&i| z[i] > 1e-9 || gt[i] > 0.0).collect();
+            if !act.is_empty() {
+                let k = act.len();
+                let am = nalgebra::DMatrix::from_fn(k, n, |r, c| gg[act[r]][c]);
+                let rv = nalgebra::DVector::from_fn(k, |r, _| gt[act[r]]);
+                let aat = &am * am.transpose();
+                if let Some(sol) = aat.lu().solve(&rv) {
+                    let corr = am.transpose() * sol;
+                    let xs: Vec<f64> = xfull.iter().enumerate().map(|(j, v)| v - corr[j]).collect();
+                    if let Some((fs, gs)) = call(&xs, evals) {
+                        if merit(nu, fs, &gs) <= phi0 + 1e-4 * dphi.min(0.0) {
+                            accepted = Some((xs, fs, gs));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for _ in 0..10 {
+        if accepted.is_some() {
+            break;
+        }
+        alpha *= 0.5;
+        let xt: Vec<f64> = x.iter().zip(d).map(|(a, b)| a + alpha * b).collect();
+        if let Some((ft, gt)) = call(&xt, evals) {
+            if merit(nu, ft, &gt) <= phi0 + 1e-4 * alpha * dphi.min(0.0) {
+                accepted = Some((xt, ft, gt));
+            }
+        }
+    }
+    (accepted, alpha)
+}
+
+/// Damped BFGS update of `bm` with the step `s` and the change `y` of the Lagrangian's gradient
+/// (Powell's damping keeps `s'y >= 0.2 s'Bs`, so `bm` stays positive definite).
+fn damped_bfgs(bm: &mut [Vec<f64>], s: &[f64], mut y: Vec<f64>) {
+    let n = s.len();
+    let bs: Vec<f64> = (0..n)
+        .map(|i| (0..n).map(|j| bm[i][j] * s[j]).sum())
+        .collect();
+    let sbs: f64 = s.iter().zip(&bs).map(|(a, b)| a * b).sum();
+    let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
+    if sbs > 1e-300 {
+        if sy < 0.2 * sbs {
+            let th = 0.8 * sbs / (sbs - sy);
+            for i in 0..n {
+                y[i] = th * y[i] + (1.0 - th) * bs[i];
+            }
+        }
+        let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
+        if sy > 1e-300 {
+            for i in 0..n {
+                for j in 0..n {
+                    bm[i][j] += y[i] * y[j] / sy - bs[i] * bs[j] / sbs;
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -109,11 +109,7 @@ fn tuning_table(s: &mut String, results: &[CaseResult], links: &HashMap<String, 
     open_table(s, "t-tuning", head);
     for r in results {
         let links = &links[&r.id];
-        for row in r
-            .rows
-            .iter()
-            .filter(|x| is_controller_row(x) && x.task != "identify")
-        {
+        for row in r.rows.iter().filter(|x| is_controller_row(x)) {
             let cls = if row.failed() { " class=failed" } else { "" };
             let _ = writeln!(
                 s,
@@ -205,6 +201,30 @@ fn norm_wide(s: &mut String, k: usize, t: &NormTable, links: &HashMap<String, St
     s.push_str("</tbody></table></div>\n");
 }
 
+fn plant_table(s: &mut String, results: &[CaseResult], links: &HashMap<String, String>) {
+    s.push_str("<h2>Plant analysis</h2>\n<p>The ultimate point (the first -180 deg crossing: Ku, wu, Pu = 2 pi/wu) and the interval of proportional gains k that stabilise the plant.</p>\n");
+    let mut head = String::from("<tr>");
+    for (i, h) in super::PLANT_HEADER.iter().enumerate() {
+        let cls = if i < 3 || i == 6 { " class=l" } else { "" };
+        let _ = write!(head, "<th{cls}>{}</th>", html_escape(h));
+    }
+    head.push_str("<th class=l>charts</th></tr>");
+    open_table(s, "t-plant", &head);
+    for r in results {
+        let links = &links[&r.id];
+        for row in r.rows.iter().filter(|x| super::is_plant_row(x)) {
+            let cls = if row.failed() { " class=failed" } else { "" };
+            let c = super::plant_cells(r, row).map(|c| html_escape(&c.replace('`', "")));
+            let _ = writeln!(
+                s,
+                "<tr{cls}><td class=l>{}</td><td class=l>{}</td><td class=l>{}</td><td>{}</td><td>{}</td><td>{}</td><td class=l>{}</td><td class=l>{links}</td></tr>",
+                c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+            );
+        }
+    }
+    s.push_str("</tbody></table></div>\n");
+}
+
 fn ident_table(s: &mut String, results: &[CaseResult], links: &HashMap<String, String>) {
     s.push_str("<h2>Identified models</h2>\n");
     let mut head = String::from("<tr>");
@@ -252,10 +272,8 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
         .collect();
     let _ = writeln!(s, "<p>Files: {}.</p>", file_links.join(", "));
     // the controller table only where there are controllers (an identification study has none)
-    let tuning = results
-        .iter()
-        .flat_map(|r| &r.rows)
-        .any(|x| is_controller_row(x) && x.task != "identify");
+    let tuning = super::has_controller_rows(results);
+    let plants = super::has_plant_rows(results);
     if !tables.is_empty() {
         s.push_str("<h2>Normalised tuning table</h2>\n<p>K, tau and theta of the plant as the rules see it (exact, or Skogestad's half rule); GM, PM, Ms of the loop; IAE of a unit load step at the plant input. Click a header to sort.</p>\n");
     }
@@ -266,8 +284,11 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
             TableLayout::Wide => norm_wide(&mut s, k, t, &links),
         }
     }
+    if plants {
+        plant_table(&mut s, results, &links);
+    }
     if tuning {
-        if !tables.is_empty() {
+        if !tables.is_empty() || plants {
             s.push_str("<h2>Tuning table</h2>\n<p>Ideal-form PID parameters; margins of the loop; IAE of unit load (plant input) and set-point steps.</p>\n");
         }
         tuning_table(&mut s, results, &links);

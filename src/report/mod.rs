@@ -94,57 +94,60 @@ fn setting_names(results: &[CaseResult]) -> Vec<String> {
     names
 }
 
+/// The numeric columns of `cases.csv`, in order, with the row field each one holds.
+#[allow(clippy::type_complexity)]
+const METRIC_COLUMNS: [(&str, fn(&Row) -> Option<f64>); 45] = [
+    ("kc", |r| r.kc),
+    ("ti", |r| r.ti),
+    ("td", |r| r.td),
+    ("n", |r| r.n),
+    ("b", |r| r.b),
+    ("c", |r| r.c),
+    ("gm_upper", |r| r.gm_upper),
+    ("gm_lower", |r| r.gm_lower),
+    ("pm_deg", |r| r.pm_deg),
+    ("dm", |r| r.dm),
+    ("ms", |r| r.ms),
+    ("mt", |r| r.mt),
+    ("rho", |r| r.rho),
+    ("iae_load", |r| r.iae_load),
+    ("ise_load", |r| r.ise_load),
+    ("itae_load", |r| r.itae_load),
+    ("iae_setpoint", |r| r.iae_setpoint),
+    ("ise_setpoint", |r| r.ise_setpoint),
+    ("overshoot", |r| r.overshoot),
+    ("settling_time_setpoint", |r| r.settling_time_setpoint),
+    ("objective", |r| r.objective),
+    ("ultimate_gain", |r| r.ultimate_gain),
+    ("ultimate_frequency", |r| r.ultimate_frequency),
+    ("kp_min", |r| r.kp_min),
+    ("kp_max", |r| r.kp_max),
+    ("fit_loss", |r| r.fit_loss),
+    ("relay_period", |r| r.relay_period),
+    ("relay_amplitude", |r| r.relay_amplitude),
+    ("relay_ultimate_gain", |r| r.relay_ultimate_gain),
+    ("relay_static_gain", |r| r.relay_static_gain),
+    ("freq_error", |r| r.freq_error),
+    ("atv_freq_error", |r| r.atv_freq_error),
+    ("k_error", |r| r.k_error),
+    ("t_error", |r| r.t_error),
+    ("theta_error", |r| r.theta_error),
+    ("atv_k_error", |r| r.atv_k_error),
+    ("atv_t_error", |r| r.atv_t_error),
+    ("atv_theta_error", |r| r.atv_theta_error),
+    ("cycle_amplitude_error", |r| r.cycle_amplitude_error),
+    ("cycle_period_error", |r| r.cycle_period_error),
+    ("residual_nrms", |r| r.residual_nrms),
+    ("residual_held_out", |r| r.residual_held_out),
+    ("support_low", |r| r.support_low),
+    ("support_high", |r| r.support_high),
+    ("band_relative", |r| r.band_relative),
+];
+
 /// `cases.csv`: one row per case and controller.
 pub fn cases_csv(results: &[CaseResult]) -> String {
     let names = param_names(results);
     let settings = setting_names(results);
-    let metric_names = [
-        "kc",
-        "ti",
-        "td",
-        "n",
-        "b",
-        "c",
-        "gm_upper",
-        "gm_lower",
-        "pm_deg",
-        "dm",
-        "ms",
-        "mt",
-        "rho",
-        "iae_load",
-        "ise_load",
-        "itae_load",
-        "iae_setpoint",
-        "ise_setpoint",
-        "overshoot",
-        "settling_time_setpoint",
-        "objective",
-        "ultimate_gain",
-        "ultimate_frequency",
-        "kp_min",
-        "kp_max",
-        "fit_loss",
-        "relay_period",
-        "relay_amplitude",
-        "relay_ultimate_gain",
-        "relay_static_gain",
-        "freq_error",
-        "atv_freq_error",
-        "k_error",
-        "t_error",
-        "theta_error",
-        "atv_k_error",
-        "atv_t_error",
-        "atv_theta_error",
-        "cycle_amplitude_error",
-        "cycle_period_error",
-        "residual_nrms",
-        "residual_held_out",
-        "support_low",
-        "support_high",
-        "band_relative",
-    ];
     let mut out = String::from("case_id,expression");
     for n in names.iter().chain(&settings) {
         out.push(',');
@@ -153,7 +156,7 @@ pub fn cases_csv(results: &[CaseResult]) -> String {
     out.push_str(
         ",task,label,status,failed,reason,controller_spec,model,atv_model,stable,constraints_ok",
     );
-    for m in metric_names {
+    for (m, _) in METRIC_COLUMNS {
         out.push(',');
         out.push_str(m);
     }
@@ -189,55 +192,8 @@ pub fn cases_csv(results: &[CaseResult]) -> String {
                 b(row.stable),
                 b(row.constraints_ok)
             );
-            let vals = [
-                row.kc,
-                row.ti,
-                row.td,
-                row.n,
-                row.b,
-                row.c,
-                row.gm_upper,
-                row.gm_lower,
-                row.pm_deg,
-                row.dm,
-                row.ms,
-                row.mt,
-                row.rho,
-                row.iae_load,
-                row.ise_load,
-                row.itae_load,
-                row.iae_setpoint,
-                row.ise_setpoint,
-                row.overshoot,
-                row.settling_time_setpoint,
-                row.objective,
-                row.ultimate_gain,
-                row.ultimate_frequency,
-                row.kp_min,
-                row.kp_max,
-                row.fit_loss,
-                row.relay_period,
-                row.relay_amplitude,
-                row.relay_ultimate_gain,
-                row.relay_static_gain,
-                row.freq_error,
-                row.atv_freq_error,
-                row.k_error,
-                row.t_error,
-                row.theta_error,
-                row.atv_k_error,
-                row.atv_t_error,
-                row.atv_theta_error,
-                row.cycle_amplitude_error,
-                row.cycle_period_error,
-                row.residual_nrms,
-                row.residual_held_out,
-                row.support_low,
-                row.support_high,
-                row.band_relative,
-            ];
-            for v in vals {
-                let _ = write!(out, ",{}", num(v));
+            for (_, field) in METRIC_COLUMNS {
+                let _ = write!(out, ",{}", num(field(row)));
             }
             let _ = write!(
                 out,
@@ -251,8 +207,73 @@ pub fn cases_csv(results: &[CaseResult]) -> String {
     out
 }
 
+/// A row of a controller on the case (tuned, designed, analysed or simulated; a failed one
+/// without a controller too), not the plant's own analysis and not an identification.
 fn is_controller_row(r: &Row) -> bool {
-    r.controller_spec.is_some() || r.status != "ok"
+    !is_plant_row(r) && r.task != "identify" && (r.controller_spec.is_some() || r.status != "ok")
+}
+
+/// The analysis of the plant alone (an analyze task's first row).
+fn is_plant_row(r: &Row) -> bool {
+    r.task == "analyze" && r.label == "plant"
+}
+
+fn has_plant_rows(results: &[CaseResult]) -> bool {
+    results.iter().flat_map(|r| &r.rows).any(is_plant_row)
+}
+
+fn has_controller_rows(results: &[CaseResult]) -> bool {
+    results.iter().flat_map(|r| &r.rows).any(is_controller_row)
+}
+
+/// The columns of the plant-analysis table (summary and HTML page).
+const PLANT_HEADER: [&str; 7] = [
+    "case",
+    "plant",
+    "status",
+    "Ku",
+    "wu (rad/s)",
+    "Pu (s)",
+    "P-stabilising k",
+];
+
+/// The plant-analysis row's cells: the ultimate point and the stabilising proportional gains.
+fn plant_cells(r: &CaseResult, row: &Row) -> [String; 7] {
+    let period = row
+        .ultimate_frequency
+        .filter(|w| *w > 0.0)
+        .map(|w| 2.0 * std::f64::consts::PI / w);
+    let interval = match (row.kp_min, row.kp_max) {
+        (Some(lo), Some(hi)) if hi.is_infinite() => format!("({}, inf)", short(Some(lo))),
+        (Some(lo), Some(hi)) => format!("({}, {})", short(Some(lo)), short(Some(hi))),
+        _ => "none".into(),
+    };
+    let status = match &row.reason {
+        Some(why) if row.status != "ok" => format!("{}: {why}", row.status),
+        _ => row.status.clone(),
+    };
+    [
+        r.id.clone(),
+        format!("`{}`", r.expression),
+        status,
+        short(row.ultimate_gain),
+        short(row.ultimate_frequency),
+        short(period),
+        interval,
+    ]
+}
+
+fn plant_md(results: &[CaseResult]) -> String {
+    let mut s = String::from("## Plant analysis\n\nThe ultimate point (the first -180 deg crossing: Ku, wu, Pu = 2 pi/wu) and the interval of proportional gains k that stabilise the plant.\n\n");
+    let _ = writeln!(s, "| {} |", PLANT_HEADER.join(" | "));
+    let _ = writeln!(s, "|{}", "---|".repeat(PLANT_HEADER.len()));
+    for r in results {
+        for row in r.rows.iter().filter(|x| is_plant_row(x)) {
+            let _ = writeln!(s, "| {} |", plant_cells(r, row).join(" | "));
+        }
+    }
+    s.push('\n');
+    s
 }
 
 /// `summary.md`: the tuning table.
@@ -273,38 +294,16 @@ pub fn summary_md(p: &Problem, results: &[CaseResult]) -> String {
         results.iter().map(|r| r.rows.len()).sum::<usize>(),
         failed
     );
-    let tuning = results
-        .iter()
-        .flat_map(|r| &r.rows)
-        .any(|x| x.task != "identify");
-    if tuning {
-        s.push_str("Ideal-form PID parameters; margins of the loop; IAE of unit load (plant input) and set-point steps.\n\n");
+    if has_plant_rows(results) {
+        s.push_str(&plant_md(results));
+    }
+    if has_controller_rows(results) {
+        s.push_str("## Tuning table\n\nIdeal-form PID parameters; margins of the loop; IAE of unit load (plant input) and set-point steps.\n\n");
         s.push_str("| case | plant | controller | status | Kc | Ti | Td | GM | GM low | PM deg | Ms | IAE load | IAE sp | overshoot |\n");
         s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     }
     for r in results {
-        for row in r
-            .rows
-            .iter()
-            .filter(|x| x.label == "plant" && x.task == "analyze")
-        {
-            let _ = writeln!(
-                s,
-                "| {} | `{}` | plant | {} | Ku {} | wu {} | | | | | | P-stabilising ({}, {}) | | |",
-                r.id,
-                r.expression,
-                row.status,
-                short(row.ultimate_gain),
-                short(row.ultimate_frequency),
-                short(row.kp_min),
-                short(row.kp_max)
-            );
-        }
-        for row in r
-            .rows
-            .iter()
-            .filter(|x| is_controller_row(x) && x.task != "identify")
-        {
+        for row in r.rows.iter().filter(|x| is_controller_row(x)) {
             let status = if row.failed() {
                 format!("**FAILED** {}", row.status)
             } else {

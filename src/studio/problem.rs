@@ -575,137 +575,167 @@ fn resolve_cases(
         ));
     }
     if let Some(t) = &p.template {
-        if p.axes.is_empty() {
-            return Err(ctx.err(t.span(), "a template needs [plants.axes]"));
-        }
-        let count: f64 = p.axes.values().map(|a| axis_len(a.get_ref())).product();
-        if count > max_cases as f64 {
-            return Err(ctx.err(
-                t.span(),
-                format!(
-                    "the axes make {count:.4e} cases, more than the limit of {max_cases} (raise it with [settings] max_cases, --max-cases or LOOPSTUDIO_MAX_CASES)"
-                ),
-            ));
-        }
-        let mut grid: Vec<Vec<(String, f64)>> = vec![vec![]];
-        let names: Vec<String> = p.axes.keys().cloned().collect();
-        let mut digits = BTreeMap::new();
-        for (name, ax) in &p.axes {
-            if !t.get_ref().contains(&format!("{{{name}}}")) {
-                return Err(ctx.err(
-                    ax.span(),
-                    format!("axis '{name}' does not appear in the template as {{{name}}}"),
-                ));
-            }
-            let vals = axis_values(ctx, name, ax)?;
-            digits.insert(name.clone(), id_digits(&vals));
-            grid = grid
-                .into_iter()
-                .flat_map(|row| {
-                    vals.iter().map(move |&v| {
-                        let mut r = row.clone();
-                        r.push((name.clone(), v));
-                        r
-                    })
-                })
-                .collect();
-        }
-        let mut cases = Vec::new();
-        for params in grid {
-            let mut expr = t.get_ref().clone();
-            for (n, v) in &params {
-                expr = expr.replace(&format!("{{{n}}}"), &format!("({v})"));
-            }
-            if expr.contains('{') {
-                return Err(ctx.err(
-                    t.span(),
-                    format!("the template has a placeholder without an axis: {expr}"),
-                ));
-            }
-            let plant = parse_plant(ctx, &expr, t.span()).map_err(|mut e| {
-                let vals = params
-                    .iter()
-                    .map(|(n, v)| format!("{n} = {v}"))
-                    .collect::<Vec<_>>()
-                    .join(", ");
-                e.message = format!("at {vals}: {} (the template gives '{expr}')", e.message);
-                e
-            })?;
-            let id = params
-                .iter()
-                .map(|(n, v)| format!("{n}={}", id_num(*v, digits[n])))
-                .collect::<Vec<_>>()
-                .join("_");
-            cases.push(Case {
-                plant_id: id.clone(),
-                id,
-                expression: expr,
-                params,
-                settings: vec![],
-                plant,
-                variant: 0,
-            });
-        }
-        return Ok((cases, names));
+        return template_cases(ctx, p, t, max_cases);
     }
     if let Some(c) = &p.catalog {
-        if c.get_ref() != "amigo" {
+        return catalog_cases(ctx, p, c);
+    }
+    list_cases(ctx, p, span, max_cases)
+}
+
+/// The cases of a template over the product of its axes (the last axis fastest), with ids
+/// from the axis values.
+fn template_cases(
+    ctx: &Ctx,
+    p: &RawPlants,
+    t: &Spanned<String>,
+    max_cases: usize,
+) -> Result<(Vec<Case>, Vec<String>), ProblemFileError> {
+    if p.axes.is_empty() {
+        return Err(ctx.err(t.span(), "a template needs [plants.axes]"));
+    }
+    let count: f64 = p.axes.values().map(|a| axis_len(a.get_ref())).product();
+    if count > max_cases as f64 {
+        return Err(ctx.err(
+            t.span(),
+            format!(
+                "the axes make {count:.4e} cases, more than the limit of {max_cases} (raise it with [settings] max_cases, --max-cases or LOOPSTUDIO_MAX_CASES)"
+            ),
+        ));
+    }
+    let mut grid: Vec<Vec<(String, f64)>> = vec![vec![]];
+    let names: Vec<String> = p.axes.keys().cloned().collect();
+    let mut digits = BTreeMap::new();
+    for (name, ax) in &p.axes {
+        if !t.get_ref().contains(&format!("{{{name}}}")) {
             return Err(ctx.err(
-                c.span(),
-                format!("unknown catalog '{}' (expected amigo)", c.get_ref()),
+                ax.span(),
+                format!("axis '{name}' does not appear in the template as {{{name}}}"),
             ));
         }
-        let mut cases = Vec::new();
-        for line in AMIGO_BATCH_CSV
-            .lines()
-            .filter(|l| !l.starts_with('#'))
-            .skip(1)
-        {
-            let f = split_csv(line);
-            if f.len() != 5 {
+        let vals = axis_values(ctx, name, ax)?;
+        digits.insert(name.clone(), id_digits(&vals));
+        grid = grid
+            .into_iter()
+            .flat_map(|row| {
+                vals.iter().map(move |&v| {
+                    let mut r = row.clone();
+                    r.push((name.clone(), v));
+                    r
+                })
+            })
+            .collect();
+    }
+    let mut cases = Vec::new();
+    for params in grid {
+        let mut expr = t.get_ref().clone();
+        for (n, v) in &params {
+            expr = expr.replace(&format!("{{{n}}}"), &format!("({v})"));
+        }
+        if expr.contains('{') {
+            return Err(ctx.err(
+                t.span(),
+                format!("the template has a placeholder without an axis: {expr}"),
+            ));
+        }
+        let plant = parse_plant(ctx, &expr, t.span()).map_err(|mut e| {
+            let vals = params
+                .iter()
+                .map(|(n, v)| format!("{n} = {v}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            e.message = format!("at {vals}: {} (the template gives '{expr}')", e.message);
+            e
+        })?;
+        let id = params
+            .iter()
+            .map(|(n, v)| format!("{n}={}", id_num(*v, digits[n])))
+            .collect::<Vec<_>>()
+            .join("_");
+        cases.push(Case {
+            plant_id: id.clone(),
+            id,
+            expression: expr,
+            params,
+            settings: vec![],
+            plant,
+            variant: 0,
+        });
+    }
+    Ok((cases, names))
+}
+
+/// The cases of a bundled catalog (the AMIGO batch), optionally filtered by family.
+fn catalog_cases(
+    ctx: &Ctx,
+    p: &RawPlants,
+    c: &Spanned<String>,
+) -> Result<(Vec<Case>, Vec<String>), ProblemFileError> {
+    if c.get_ref() != "amigo" {
+        return Err(ctx.err(
+            c.span(),
+            format!("unknown catalog '{}' (expected amigo)", c.get_ref()),
+        ));
+    }
+    let mut cases = Vec::new();
+    for line in AMIGO_BATCH_CSV
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .skip(1)
+    {
+        let f = split_csv(line);
+        if f.len() != 5 {
+            continue;
+        }
+        if let Some(fams) = &p.families {
+            if !fams.iter().any(|x| *x == f[1]) {
                 continue;
             }
-            if let Some(fams) = &p.families {
-                if !fams.iter().any(|x| *x == f[1]) {
-                    continue;
-                }
-            }
-            // one or more parameters: "T" / "1" or "T,L1" / "1,0.01"
-            let params: Vec<(String, f64)> = f[2]
-                .split(',')
-                .zip(f[3].split(','))
-                .map(|(n, v)| {
-                    (
-                        format!("{}:{}", f[1], n.trim()),
-                        v.trim().parse().unwrap_or(f64::NAN),
-                    )
-                })
-                .collect();
-            let plant = parse_plant(ctx, &f[4], c.span())?;
-            cases.push(Case {
-                id: f[0].clone(),
-                expression: f[4].clone(),
-                params,
-                settings: vec![],
-                plant_id: f[0].clone(),
-                plant,
-                variant: 0,
-            });
         }
-        if cases.is_empty() {
-            return Err(ctx.err(
-                c.span(),
-                "the family filter selects no plant (families are P1 ... P9)",
-            ));
-        }
-        let single = p.families.as_ref().is_some_and(|f| f.len() == 1);
-        let axes = if single {
-            vec![cases[0].params[0].0.clone()]
-        } else {
-            vec![]
-        };
-        return Ok((cases, axes));
+        // one or more parameters: "T" / "1" or "T,L1" / "1,0.01"
+        let params: Vec<(String, f64)> = f[2]
+            .split(',')
+            .zip(f[3].split(','))
+            .map(|(n, v)| {
+                (
+                    format!("{}:{}", f[1], n.trim()),
+                    v.trim().parse().unwrap_or(f64::NAN),
+                )
+            })
+            .collect();
+        let plant = parse_plant(ctx, &f[4], c.span())?;
+        cases.push(Case {
+            id: f[0].clone(),
+            expression: f[4].clone(),
+            params,
+            settings: vec![],
+            plant_id: f[0].clone(),
+            plant,
+            variant: 0,
+        });
     }
+    if cases.is_empty() {
+        return Err(ctx.err(
+            c.span(),
+            "the family filter selects no plant (families are P1 ... P9)",
+        ));
+    }
+    let single = p.families.as_ref().is_some_and(|f| f.len() == 1);
+    let axes = if single {
+        vec![cases[0].params[0].0.clone()]
+    } else {
+        vec![]
+    };
+    Ok((cases, axes))
+}
+
+/// The cases of an explicit list of named plants.
+fn list_cases(
+    ctx: &Ctx,
+    p: &RawPlants,
+    span: std::ops::Range<usize>,
+    max_cases: usize,
+) -> Result<(Vec<Case>, Vec<String>), ProblemFileError> {
     let list = p.list.as_ref().map(|l| l.as_slice()).unwrap_or(&[]);
     let mut cases: Vec<Case> = Vec::new();
     for item in list {
@@ -852,6 +882,45 @@ fn resolve_task_kind(ctx: &Ctx, t: &RawTask) -> Result<Task, ProblemFileError> {
             ))
         }
     };
+    check_keys(ctx, t, kind, allowed)?;
+    let form = match &t.form {
+        Some(f) => PidForm::parse(f.get_ref()).ok_or_else(|| {
+            ctx.err(
+                f.span(),
+                format!("form '{}': expected ideal, parallel or series", f.get_ref()),
+            )
+        })?,
+        None => PidForm::Ideal,
+    };
+    let filter = t.filter.unwrap_or(10.0);
+    if !(filter > 0.0) {
+        return Err(ctx.err(t.kind.span(), format!("filter = {filter} must be > 0")));
+    }
+    match kind {
+        "identify" => resolve_identify(ctx, t).map(Task::Identify),
+        "analyze" => Ok(Task::Analyze {
+            controllers: controllers(ctx, &t.controllers)?,
+        }),
+        "simulate" => {
+            let c = controllers(ctx, &t.controllers)?;
+            if c.is_empty() {
+                return Err(ctx.err(t.kind.span(), "a simulate task needs controllers = [...]"));
+            }
+            Ok(Task::Simulate { controllers: c })
+        }
+        "tune" => resolve_tune(ctx, t, form, filter),
+        _ => resolve_design(ctx, t, form, filter),
+    }
+}
+
+/// A task's keys must be its kind's (one flat raw table for every kind, each kind with exactly
+/// its keys: the problem file's spans stay exact, which serde's tagged enums lose).
+fn check_keys(
+    ctx: &Ctx,
+    t: &RawTask,
+    kind: &str,
+    allowed: &[&str],
+) -> Result<(), ProblemFileError> {
     let present: Vec<(&str, bool)> = vec![
         ("rules", t.rules.is_some()),
         ("structure", t.structure.is_some()),
@@ -886,163 +955,147 @@ fn resolve_task_kind(ctx: &Ctx, t: &RawTask) -> Result<Task, ProblemFileError> {
             ));
         }
     }
-    let form = match &t.form {
-        Some(f) => PidForm::parse(f.get_ref()).ok_or_else(|| {
+    Ok(())
+}
+
+/// A tune task: its rules and the options they share.
+fn resolve_tune(
+    ctx: &Ctx,
+    t: &RawTask,
+    form: PidForm,
+    filter: f64,
+) -> Result<Task, ProblemFileError> {
+    let rules = t
+        .rules
+        .as_ref()
+        .ok_or_else(|| ctx.err(t.kind.span(), "a tune task needs rules = [...]"))?;
+    let rules = rules
+        .iter()
+        .map(|r| {
+            Rule::parse(r.get_ref()).ok_or_else(|| {
+                ctx.err(
+                    r.span(),
+                    format!(
+                        "unknown rule '{}' (expected {})",
+                        r.get_ref(),
+                        Rule::ALL
+                            .iter()
+                            .map(|x| x.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                )
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let structure = match &t.structure {
+        Some(s) => Structure::parse(s.get_ref()).ok_or_else(|| {
             ctx.err(
-                f.span(),
-                format!("form '{}': expected ideal, parallel or series", f.get_ref()),
+                s.span(),
+                format!("structure '{}': expected p, pi or pid", s.get_ref()),
             )
         })?,
-        None => PidForm::Ideal,
+        None => Structure::Pid,
     };
-    let filter = t.filter.unwrap_or(10.0);
-    if !(filter > 0.0) {
-        return Err(ctx.err(t.kind.span(), format!("filter = {filter} must be > 0")));
-    }
-    match kind {
-        "identify" => resolve_identify(ctx, t).map(Task::Identify),
-        "analyze" => Ok(Task::Analyze {
-            controllers: controllers(ctx, &t.controllers)?,
-        }),
-        "simulate" => {
-            let c = controllers(ctx, &t.controllers)?;
-            if c.is_empty() {
-                return Err(ctx.err(t.kind.span(), "a simulate task needs controllers = [...]"));
-            }
-            Ok(Task::Simulate { controllers: c })
+    Ok(Task::Tune {
+        rules,
+        options: TuneOptions {
+            structure,
+            form,
+            lambda: t.lambda,
+            tau_c: t.tau_c,
+            phase_margin_deg: 45.0,
+            filter_n: filter,
+        },
+    })
+}
+
+/// A design task: method, structure, objective (default ISE, IAE for robust), disturbance
+/// (default load, both for wise-pid) and constraints, with its label.
+fn resolve_design(
+    ctx: &Ctx,
+    t: &RawTask,
+    form: PidForm,
+    filter: f64,
+) -> Result<Task, ProblemFileError> {
+    let method = match &t.method {
+        Some(m) => Method::parse(m.get_ref()).ok_or_else(|| {
+            ctx.err(
+                m.span(),
+                format!(
+                    "method '{}': expected optimal, wise-pid or robust",
+                    m.get_ref()
+                ),
+            )
+        })?,
+        None => Method::Optimal,
+    };
+    let structure = match &t.structure {
+        Some(s) => DesignStructure::parse(s.get_ref()).ok_or_else(|| {
+            ctx.err(
+                s.span(),
+                format!(
+                    "structure '{}': expected p, pi, pid, pid2dof or high-order[:N]",
+                    s.get_ref()
+                ),
+            )
+        })?,
+        None => DesignStructure::Pid,
+    };
+    let default_obj = if method == Method::Robust {
+        "iae"
+    } else {
+        "ise"
+    };
+    let criterion = match &t.objective {
+        Some(o) => Criterion::parse(o.get_ref()).map_err(|e| ctx.err(o.span(), e.to_string()))?,
+        None => Criterion::parse(default_obj).map_err(|e| ctx.err(t.kind.span(), e.to_string()))?,
+    };
+    let dist_s = t
+        .disturbance
+        .as_ref()
+        .map(|d| d.get_ref().as_str())
+        .unwrap_or(if method == Method::WisePid {
+            "both"
+        } else {
+            "load"
+        });
+    let disturbance = Disturbance::parse(dist_s, t.load_weight.unwrap_or(1.0)).map_err(|e| {
+        ctx.err(
+            t.disturbance.as_ref().map_or(t.kind.span(), |d| d.span()),
+            e.to_string(),
+        )
+    })?;
+    let constraints = t
+        .constraints
+        .iter()
+        .flatten()
+        .map(|c| Constraint::parse(c.get_ref()).map_err(|e| ctx.err(c.span(), e.to_string())))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut spec = DesignSpec::new(
+        structure,
+        Objective {
+            criterion,
+            disturbance,
+        },
+        constraints.clone(),
+    );
+    spec.method = method;
+    spec.filter_n = filter;
+    spec.form = form;
+    let label = t.label.clone().unwrap_or_else(|| {
+        let cons = constraints
+            .iter()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join(",");
+        if cons.is_empty() {
+            format!("{}-{}", method.name(), structure.name())
+        } else {
+            format!("{}-{}[{cons}]", method.name(), structure.name())
         }
-        "tune" => {
-            let rules = t
-                .rules
-                .as_ref()
-                .ok_or_else(|| ctx.err(t.kind.span(), "a tune task needs rules = [...]"))?;
-            let rules = rules
-                .iter()
-                .map(|r| {
-                    Rule::parse(r.get_ref()).ok_or_else(|| {
-                        ctx.err(
-                            r.span(),
-                            format!(
-                                "unknown rule '{}' (expected {})",
-                                r.get_ref(),
-                                Rule::ALL
-                                    .iter()
-                                    .map(|x| x.as_str())
-                                    .collect::<Vec<_>>()
-                                    .join(", ")
-                            ),
-                        )
-                    })
-                })
-                .collect::<Result<Vec<_>, _>>()?;
-            let structure = match &t.structure {
-                Some(s) => Structure::parse(s.get_ref()).ok_or_else(|| {
-                    ctx.err(
-                        s.span(),
-                        format!("structure '{}': expected p, pi or pid", s.get_ref()),
-                    )
-                })?,
-                None => Structure::Pid,
-            };
-            Ok(Task::Tune {
-                rules,
-                options: TuneOptions {
-                    structure,
-                    form,
-                    lambda: t.lambda,
-                    tau_c: t.tau_c,
-                    phase_margin_deg: 45.0,
-                    filter_n: filter,
-                },
-            })
-        }
-        _ => {
-            let method = match &t.method {
-                Some(m) => Method::parse(m.get_ref()).ok_or_else(|| {
-                    ctx.err(
-                        m.span(),
-                        format!(
-                            "method '{}': expected optimal, wise-pid or robust",
-                            m.get_ref()
-                        ),
-                    )
-                })?,
-                None => Method::Optimal,
-            };
-            let structure = match &t.structure {
-                Some(s) => DesignStructure::parse(s.get_ref()).ok_or_else(|| {
-                    ctx.err(
-                        s.span(),
-                        format!(
-                            "structure '{}': expected p, pi, pid, pid2dof or high-order[:N]",
-                            s.get_ref()
-                        ),
-                    )
-                })?,
-                None => DesignStructure::Pid,
-            };
-            let default_obj = if method == Method::Robust {
-                "iae"
-            } else {
-                "ise"
-            };
-            let criterion = match &t.objective {
-                Some(o) => {
-                    Criterion::parse(o.get_ref()).map_err(|e| ctx.err(o.span(), e.to_string()))?
-                }
-                None => Criterion::parse(default_obj)
-                    .map_err(|e| ctx.err(t.kind.span(), e.to_string()))?,
-            };
-            let dist_s = t
-                .disturbance
-                .as_ref()
-                .map(|d| d.get_ref().as_str())
-                .unwrap_or(if method == Method::WisePid {
-                    "both"
-                } else {
-                    "load"
-                });
-            let disturbance =
-                Disturbance::parse(dist_s, t.load_weight.unwrap_or(1.0)).map_err(|e| {
-                    ctx.err(
-                        t.disturbance.as_ref().map_or(t.kind.span(), |d| d.span()),
-                        e.to_string(),
-                    )
-                })?;
-            let constraints = t
-                .constraints
-                .iter()
-                .flatten()
-                .map(|c| {
-                    Constraint::parse(c.get_ref()).map_err(|e| ctx.err(c.span(), e.to_string()))
-                })
-                .collect::<Result<Vec<_>, _>>()?;
-            let mut spec = DesignSpec::new(
-                structure,
-                Objective {
-                    criterion,
-                    disturbance,
-                },
-                constraints.clone(),
-            );
-            spec.method = method;
-            spec.filter_n = filter;
-            spec.form = form;
-            let label = t.label.clone().unwrap_or_else(|| {
-                let cons = constraints
-                    .iter()
-                    .map(|c| c.to_string())
-                    .collect::<Vec<_>>()
-                    .join(",");
-                if cons.is_empty() {
-                    format!("{}-{}", method.name(), structure.name())
-                } else {
-                    format!("{}-{}[{cons}]", method.name(), structure.name())
-                }
-            });
-            Ok(Task::Design { label, spec })
-        }
-    }
+    });
+    Ok(Task::Design { label, spec })
 }
 
 fn resolve_identify(ctx: &Ctx, t: &RawTask) -> Result<IdentifyTask, ProblemFileError> {
@@ -1532,28 +1585,7 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
             "meta.name must be letters, digits, '-' or '_' (it names the report folder)",
         ));
     }
-    let rs = &raw.settings;
-    if let Some(x) = rs.max_seconds {
-        if !(x > 0.0 && x.is_finite()) {
-            return Err(ctx.err(0..0, format!("[settings] max_seconds = {x} must be > 0")));
-        }
-    }
-    for (k, v) in [
-        ("max_evaluations", rs.max_evaluations),
-        ("max_cases", rs.max_cases),
-        ("max_samples", rs.max_samples),
-    ] {
-        if v == Some(0) {
-            return Err(ctx.err(0..0, format!("[settings] {k} = 0 must be at least 1")));
-        }
-    }
-    let budget = crate::design::optimal::Budget::default();
-    let settings = RunSettings {
-        max_evaluations: rs.max_evaluations.unwrap_or(budget.max_evaluations),
-        max_seconds: rs.max_seconds.unwrap_or(budget.max_seconds),
-        max_cases: rs.max_cases.unwrap_or_else(crate::limits::max_cases),
-        max_samples: rs.max_samples.unwrap_or_else(crate::limits::max_samples),
-    };
+    let settings = resolve_settings(&ctx, &raw.settings)?;
     let (cases, axes) = resolve_cases(
         &ctx,
         raw.plants.get_ref(),
@@ -1594,7 +1626,58 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
             spec.budget = budget;
         }
     }
-    let errors = match &raw.report.errors {
+    let report = resolve_report(&ctx, &raw.report, &task_axes, &tasks)?;
+    Ok(Problem {
+        name,
+        description: raw.meta.description,
+        settings,
+        cases,
+        tasks,
+        task_axes,
+        variants,
+        report,
+        axes,
+        log_axes,
+        source: text.to_string(),
+        file: file.to_string(),
+    })
+}
+
+/// `[settings]`: the budgets, each checked, with their defaults.
+fn resolve_settings(ctx: &Ctx, rs: &RawSettings) -> Result<RunSettings, ProblemFileError> {
+    if let Some(x) = rs.max_seconds {
+        if !(x > 0.0 && x.is_finite()) {
+            return Err(ctx.err(0..0, format!("[settings] max_seconds = {x} must be > 0")));
+        }
+    }
+    for (k, v) in [
+        ("max_evaluations", rs.max_evaluations),
+        ("max_cases", rs.max_cases),
+        ("max_samples", rs.max_samples),
+    ] {
+        if v == Some(0) {
+            return Err(ctx.err(0..0, format!("[settings] {k} = 0 must be at least 1")));
+        }
+    }
+    let budget = crate::design::optimal::Budget::default();
+    Ok(RunSettings {
+        max_evaluations: rs.max_evaluations.unwrap_or(budget.max_evaluations),
+        max_seconds: rs.max_seconds.unwrap_or(budget.max_seconds),
+        max_cases: rs.max_cases.unwrap_or_else(crate::limits::max_cases),
+        max_samples: rs.max_samples.unwrap_or_else(crate::limits::max_samples),
+    })
+}
+
+/// `[report]`: charts, the error study's axes (task-setting sweep axes, numeric), the table
+/// layout and the Ms bound of the normalised tables (default: the tightest design constraint,
+/// else 1.4).
+fn resolve_report(
+    ctx: &Ctx,
+    rr: &RawReport,
+    task_axes: &[TaskAxis],
+    tasks: &[Task],
+) -> Result<ReportSettings, ProblemFileError> {
+    let errors = match &rr.errors {
         None => None,
         Some(e) => {
             let r = e.get_ref();
@@ -1636,7 +1719,7 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
             })
         }
     };
-    let table = match &raw.report.table {
+    let table = match &rr.table {
         None => TableLayout::Long,
         Some(t) => match t.get_ref().as_str() {
             "long" => TableLayout::Long,
@@ -1649,7 +1732,7 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
             }
         },
     };
-    let ms_bound = match &raw.report.ms_bound {
+    let ms_bound = match &rr.ms_bound {
         Some(b) if !(*b.get_ref() > 1.0 && b.get_ref().is_finite()) => {
             return Err(ctx.err(
                 b.span(),
@@ -1657,27 +1740,14 @@ pub fn parse_problem(file: &str, text: &str) -> Result<Problem, ProblemFileError
             ))
         }
         Some(b) => *b.get_ref(),
-        None => design_ms_bound(&tasks).unwrap_or(1.4),
+        None => design_ms_bound(tasks).unwrap_or(1.4),
     };
-    Ok(Problem {
-        name,
-        description: raw.meta.description,
-        settings,
-        cases,
-        tasks,
-        task_axes,
-        variants,
-        report: ReportSettings {
-            charts: raw.report.charts.unwrap_or(true),
-            case_charts: raw.report.case_charts.unwrap_or(12),
-            errors,
-            table,
-            ms_bound,
-        },
-        axes,
-        log_axes,
-        source: text.to_string(),
-        file: file.to_string(),
+    Ok(ReportSettings {
+        charts: rr.charts.unwrap_or(true),
+        case_charts: rr.case_charts.unwrap_or(12),
+        errors,
+        table,
+        ms_bound,
     })
 }
 

@@ -161,41 +161,14 @@ fn function_lengths(text: &str) -> Vec<(String, usize, usize)> {
     out
 }
 
-/// Functions still over the limit, to be split (the list only shrinks: a listed function that
-/// is now short fails the test too, so the list stays true).
-const STILL_LONG: [&str; 11] = [
-    "analysis/crossings.rs crossings",
-    "cli/commands.rs run",
-    "cli/commands.rs analyze",
-    "cli/commands.rs identify_cmd",
-    "design/fast.rs eval_with",
-    "design/rules.rs tune_signed",
-    "design/sqp.rs sqp",
-    "report/mod.rs cases_csv",
-    "studio/problem.rs resolve_cases",
-    "studio/problem.rs resolve_task_kind",
-    "studio/problem.rs parse_problem",
-];
-
 #[test]
 fn no_function_is_longer_than_150_lines() {
-    let (src, files) = sources();
+    let (_, files) = sources();
     let mut long = Vec::new();
-    let mut listed_short: Vec<&str> = STILL_LONG.to_vec();
     for f in &files {
-        let rel = f
-            .strip_prefix(&src)
-            .unwrap()
-            .to_string_lossy()
-            .replace('\\', "/");
         for (name, line, len) in function_lengths(&std::fs::read_to_string(f).unwrap()) {
-            let key = format!("{rel} {name}");
             if len > 150 {
-                if let Some(i) = listed_short.iter().position(|k| *k == key) {
-                    listed_short.remove(i);
-                } else {
-                    long.push(format!("{}:{line} {name}: {len} lines", f.display()));
-                }
+                long.push(format!("{}:{line} {name}: {len} lines", f.display()));
             }
         }
     }
@@ -203,10 +176,6 @@ fn no_function_is_longer_than_150_lines() {
         long.is_empty(),
         "functions over 150 lines:\n{}",
         long.join("\n")
-    );
-    assert!(
-        listed_short.is_empty(),
-        "split now, remove from STILL_LONG: {listed_short:?}"
     );
 }
 

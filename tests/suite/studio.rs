@@ -1206,3 +1206,81 @@ fn peer_sweep_in_one_problem_file() {
     let ise: f64 = j["objective"].parse().unwrap();
     assert!((ise - 0.599448).abs() < 1e-3, "{ise}");
 }
+
+/// Each task kind has its own table (issue 9): the plant analysis with the ultimate point and the
+/// stabilising gains in columns of their own, not in the PID columns of the tuning table.
+/// References: e^{-s}/(s+1): w + atan(w) = pi gives wu = 2.0288, Ku = sqrt(1 + wu^2) = 2.2618,
+/// Pu = 2 pi/wu = 3.0971; e^{-0.4s}/(s-1) is P-stabilised for k in (1, sqrt(1 + w^2)) with
+/// atan(w) = 0.4 w (w = 3.1610), i.e. (1, 3.3154).
+#[test]
+fn each_task_kind_has_its_own_table() {
+    let d = tmp("kinds");
+    let f = d.join("k.toml");
+    std::fs::write(&f, "[meta]\nname = \"k\"\n[plants]\nlist = [{ id = \"s\", expression = \"exp(-s)/(s+1)\" }, { id = \"u\", expression = \"exp(-0.4s)/(s-1)\" }]\n[[tasks]]\nkind = \"analyze\"\n[[tasks]]\nkind = \"tune\"\nrules = [\"simc\"]\n[report]\ncharts = false\n").unwrap();
+    let (code, err) = run(&[
+        "run",
+        f.to_str().unwrap(),
+        "--out",
+        d.join("r").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let md = std::fs::read_to_string(d.join("r").join("summary.md")).unwrap();
+    let plant = md
+        .split("## Plant analysis")
+        .nth(1)
+        .expect("a plant table")
+        .split("## Tuning table")
+        .next()
+        .unwrap();
+    assert!(
+        plant.contains("| case | plant | status | Ku | wu (rad/s) | Pu (s) | P-stabilising k |"),
+        "{plant}"
+    );
+    assert!(
+        plant
+            .contains("| s | `exp(-s)/(s+1)` | ok | 2.2618 | 2.0288 | 3.0971 | (0.0000, 2.2618) |"),
+        "{plant}"
+    );
+    assert!(
+        plant.contains(
+            "| u | `exp(-0.4s)/(s-1)` | ok | 3.3154 | 3.1610 | 1.9877 | (1.0000, 3.3154) |"
+        ),
+        "{plant}"
+    );
+    let tuning = md
+        .split("## Tuning table")
+        .nth(1)
+        .expect("a tuning table")
+        .split("## Normalised")
+        .next()
+        .unwrap();
+    assert!(
+        !tuning.contains("| plant | ok |") && !tuning.contains("Ku "),
+        "{tuning}"
+    );
+    assert_eq!(
+        tuning
+            .lines()
+            .filter(|l| l.starts_with("| s |") || l.starts_with("| u |"))
+            .count(),
+        2,
+        "{tuning}"
+    );
+    let html = std::fs::read_to_string(d.join("r").join("index.html")).unwrap();
+    let t = html
+        .split("id=\"t-plant\"")
+        .nth(1)
+        .expect("an HTML plant table")
+        .split("</table>")
+        .next()
+        .unwrap();
+    assert_eq!(
+        t.matches("<tr>").count() + t.matches("<tr class=failed>").count(),
+        3,
+        "header + 2 rows: {t}"
+    );
+    assert!(
+        t.contains("<td>2.2618</td><td>2.0288</td><td>3.0971</td>"),
+        "{t}"
+    );
+}
