@@ -107,6 +107,7 @@
 pub mod analysis;
 pub mod controller;
 pub mod design;
+pub mod eval;
 pub mod files;
 pub mod ident;
 pub mod limits;

@@ -5,7 +5,7 @@
 
 use super::table::{model_cells, model_headers, sig4, NormTable, COLS, WIDE_COLS};
 use super::{ident_cells, is_controller_row, table_metrics, IDENT_HEADER};
-use crate::studio::eval::CaseResult;
+use crate::eval::CaseResult;
 use crate::studio::problem::{Problem, TableLayout};
 use std::collections::HashMap;
 use std::fmt::Write as _;

@@ -4,7 +4,7 @@
 //! column group per method with `\cmidrule`s).
 
 use super::table::{model_cells, sig4, NormTable, COLS, WIDE_COLS};
-use crate::studio::eval::NormKind;
+use crate::eval::NormKind;
 use crate::studio::problem::TableLayout;
 
 /// Text escaped for LaTeX's text mode.

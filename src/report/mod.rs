@@ -15,8 +15,8 @@ pub mod table;
 pub(crate) use html::html_escape;
 pub use html::index_html;
 
-use crate::studio::curves::CaseCurves;
-use crate::studio::eval::{CaseResult, Row};
+use crate::eval::curves::CaseCurves;
+use crate::eval::{CaseResult, Row};
 use crate::studio::problem::{Problem, TableLayout};
 use charts::{write_line_chart, LineChart};
 use std::fmt::Write as _;

@@ -7,7 +7,7 @@
 
 use super::charts::{Area, LineChart};
 use super::{chart, ReportError};
-use crate::studio::eval::{CaseResult, Row};
+use crate::eval::{CaseResult, Row};
 use crate::studio::problem::{ErrorChart, Problem};
 use std::fmt::Write as _;
 use std::path::Path;

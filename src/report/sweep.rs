@@ -6,7 +6,7 @@
 
 use super::charts::{write_heat_map, write_multiples, HeatMap, LineChart, Multiples, Panel};
 use super::{chart, ReportError};
-use crate::studio::eval::{CaseResult, Row};
+use crate::eval::{CaseResult, Row};
 use crate::studio::problem::Problem;
 use std::path::Path;
 

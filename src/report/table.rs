@@ -5,7 +5,7 @@
 //! Long: one row per case and controller; wide: one row per case (sweep point), a column group
 //! per rule or method. One table per model kind. Only arithmetic on the typed results here.
 
-use crate::studio::eval::{CaseResult, NormKind, NormModel, Row};
+use crate::eval::{CaseResult, NormKind, NormModel, Row};
 
 /// The normalised columns, in order: key (CSV), header for lag plants, header for integrating
 /// plants. Wide tables show the first three and the last two ([`WIDE_COLS`]).

@@ -6,13 +6,13 @@
 //! assembled from the case files in case order, so `cases.csv` is byte-identical for any thread
 //! count, shard split or resume.
 
-pub mod curves;
-pub mod eval;
+/// The evaluation layer, by its former path.
+pub use crate::eval::case as eval;
 pub mod problem;
 pub mod scenario;
 
+use crate::eval::curves::{case_curves, CaseCurves};
 use crate::files::{write_atomic, WriteError};
-use curves::{chart_curves, CaseCurves};
 use eval::{evaluate_case, CaseResult};
 use problem::{text_hash, Problem};
 use rayon::prelude::*;
@@ -274,6 +274,21 @@ fn manifest_hash(dir: &Path) -> Option<String> {
     let text = std::fs::read_to_string(dir.join("manifest.json")).ok()?;
     let m: serde_json::Value = serde_json::from_str(&text).ok()?;
     m["problem_hash"].as_str().map(str::to_string)
+}
+
+/// The curves of the charted cases: the first `case_charts` results.
+pub fn chart_curves(p: &Problem, results: &[CaseResult]) -> Vec<CaseCurves> {
+    if !p.report.charts {
+        return vec![];
+    }
+    results
+        .iter()
+        .take(p.report.case_charts)
+        .map(|r| {
+            let case = &p.cases[r.index];
+            case_curves(case, p.tasks_for(case), r)
+        })
+        .collect()
 }
 
 /// Whether the report draws the small multiples of the load responses (more cases than

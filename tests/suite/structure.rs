@@ -7,7 +7,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 /// The layers, in dependency order (`cli` and `main.rs` sit on top and may use anything).
-const LAYERS: [&str; 14] = [
+const LAYERS: [&str; 15] = [
     "limits",
     "files",
     "numeric",
@@ -20,6 +20,7 @@ const LAYERS: [&str; 14] = [
     "design",
     "mpc",
     "nlcontrol",
+    "eval",
     "studio",
     "report",
 ];

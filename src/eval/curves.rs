@@ -6,8 +6,8 @@
 //! identified model's covariance band. Deterministic: the relay test and the validation are rerun
 //! with the case's seed.
 
-use super::eval::{case_controllers, experiment_for, identify_case, CaseResult};
-use super::problem::{Case, IdentifyTask, Problem, Task};
+use super::case::{case_controllers, experiment_for, identify_case, CaseResult};
+use super::task::{Case, IdentifyTask, Task};
 use crate::analysis::{simulate, OpenLoop, StepInput};
 use crate::model::{Plant, PlantClass, Poly, StateSpace, Tf};
 use crate::sim::SimSettings;
@@ -42,24 +42,11 @@ pub struct IdentCurves {
     pub band: Vec<Vec<(f64, f64)>>,
 }
 
-/// The curves of the charted cases: the first `case_charts` results.
-pub fn chart_curves(p: &Problem, results: &[CaseResult]) -> Vec<CaseCurves> {
-    if !p.report.charts {
-        return vec![];
-    }
-    results
-        .iter()
-        .take(p.report.case_charts)
-        .map(|r| case_curves(p, r))
-        .collect()
-}
-
-/// The curves of one case.
-pub fn case_curves(p: &Problem, r: &CaseResult) -> CaseCurves {
-    let case = &p.cases[r.index];
+/// The curves of one case, run with `tasks` (the case's resolved tasks).
+pub fn case_curves(case: &Case, tasks: &[Task], r: &CaseResult) -> CaseCurves {
     let ctrls = case_controllers(case, &r.rows);
     let mut out = CaseCurves {
-        ident: ident_curves(p, case, r),
+        ident: ident_curves(case, tasks, r),
         ..Default::default()
     };
     for (label, c) in &ctrls {
@@ -110,9 +97,8 @@ pub fn case_curves(p: &Problem, r: &CaseResult) -> CaseCurves {
     out
 }
 
-fn ident_curves(p: &Problem, case: &Case, r: &CaseResult) -> Option<IdentCurves> {
-    let Some(Task::Identify(it)) = p
-        .tasks_for(case)
+fn ident_curves(case: &Case, tasks: &[Task], r: &CaseResult) -> Option<IdentCurves> {
+    let Some(Task::Identify(it)) = tasks
         .iter()
         .map(|t| t.inner())
         .find(|t| matches!(t, Task::Identify(_)))

@@ -1,7 +1,7 @@
 //! Evaluation of one case: every task's controllers, each measured the same way (the analysis
 //! of the loop, the unit load and set-point steps), into flat rows that every report sink reads.
 
-use super::problem::{Case, Task};
+use super::task::{Case, Task};
 use crate::analysis::simulate;
 use crate::analysis::{analyze_loop, analyze_plant, StepInput};
 use crate::controller::{Controller, PidForm};
@@ -105,7 +105,7 @@ pub struct CaseResult {
     pub params: Vec<(String, f64)>,
     /// Task-setting sweep values (axis name, value).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub settings: Vec<(String, super::problem::SettingValue)>,
+    pub settings: Vec<(String, super::task::SettingValue)>,
     /// The plant's part of the case id.
     #[serde(default)]
     pub plant_id: String,
@@ -264,10 +264,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
     let mut rows = Vec::new();
     for task in tasks {
         if let Task::Only { cases, .. } = task {
-            if !cases
-                .iter()
-                .any(|p| super::problem::id_matches(p, &case.id))
-            {
+            if !cases.iter().any(|p| super::task::id_matches(p, &case.id)) {
                 continue;
             }
         }
@@ -409,7 +406,7 @@ pub struct RelayTestTooLong {
 /// The relay experiment of an identify task on a case: its settings with the defaults resolved.
 pub fn experiment_for(
     case: &Case,
-    it: &super::problem::IdentifyTask,
+    it: &super::task::IdentifyTask,
 ) -> Result<crate::sim::relay::RelayExperiment, RelayTestTooLong> {
     let p = &case.plant;
     let pu = crate::analysis::ultimate_point(p)
@@ -441,7 +438,7 @@ pub fn experiment_for(
     })
 }
 
-fn identify_row(case: &Case, it: &super::problem::IdentifyTask) -> Row {
+fn identify_row(case: &Case, it: &super::task::IdentifyTask) -> Row {
     let mut row = Row {
         task: "identify".into(),
         label: "identified".into(),
@@ -555,7 +552,7 @@ pub const NO_CYCLE: &str = "no-limit-cycle";
 /// result.
 pub fn identify_case(
     case: &Case,
-    it: &super::problem::IdentifyTask,
+    it: &super::task::IdentifyTask,
 ) -> Result<
     (
         crate::ident::Experiment,
