@@ -115,6 +115,22 @@ pub struct CaseResult {
     pub norm: Option<NormModel>,
 }
 
+impl CaseResult {
+    /// The result of case `index` with its rows.
+    pub fn new(index: usize, case: &Case, rows: Vec<Row>, norm: Option<NormModel>) -> CaseResult {
+        CaseResult {
+            index,
+            id: case.id.clone(),
+            expression: case.expression.clone(),
+            params: case.params.clone(),
+            settings: case.settings.clone(),
+            plant_id: case.plant_id.clone(),
+            rows,
+            norm,
+        }
+    }
+}
+
 /// Kinds of [`NormModel`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -381,16 +397,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
     } else {
         None
     };
-    CaseResult {
-        index,
-        id: case.id.clone(),
-        expression: case.expression.clone(),
-        params: case.params.clone(),
-        settings: case.settings.clone(),
-        plant_id: case.plant_id.clone(),
-        rows,
-        norm,
-    }
+    CaseResult::new(index, case, rows, norm)
 }
 
 /// A relay test whose samples exceed the limit.

@@ -222,22 +222,18 @@ pub fn evaluate_guarded(index: usize, case: &problem::Case, tasks: &[problem::Ta
                 .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
                 .or_else(|| payload.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "unknown".into());
-            CaseResult {
+            CaseResult::new(
                 index,
-                id: case.id.clone(),
-                expression: case.expression.clone(),
-                params: case.params.clone(),
-                settings: case.settings.clone(),
-                plant_id: case.plant_id.clone(),
-                rows: vec![eval::Row {
+                case,
+                vec![eval::Row {
                     task: "case".into(),
                     label: "case".into(),
                     status: "error".into(),
                     reason: Some(format!("internal error, the case was abandoned: {msg}")),
                     ..Default::default()
                 }],
-                norm: None,
-            }
+                None,
+            )
         }
     }
 }
