@@ -4,8 +4,8 @@ use super::out::{errln, outln};
 use super::{Command, DesignArgs, InputArg};
 use anyhow::{anyhow, Context, Result};
 use loopstudio::analysis::{analyze_loop, analyze_plant, StepInput};
-use loopstudio::controller::{Controller, PidForm};
-use loopstudio::design::rules::{tune, Rule, Structure, TuneOptions, TuneOutcome};
+use loopstudio::controller::Controller;
+use loopstudio::design::rules::{tune, Rule, TuneOptions, TuneOutcome};
 use loopstudio::model::Plant;
 use loopstudio::{simulate, SimSettings};
 use serde_json::{json, Value};
@@ -77,13 +77,9 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
             filter,
             json,
         } => {
-            let structure = Structure::parse(&structure)
-                .ok_or_else(|| anyhow!("--structure '{structure}': expected p, pi or pid"))?;
-            let form = PidForm::parse(&form)
-                .ok_or_else(|| anyhow!("--form '{form}': expected ideal, parallel or series"))?;
             let o = TuneOptions {
-                structure,
-                form,
+                structure: structure.structure(),
+                form: form.form(),
                 lambda,
                 tau_c,
                 phase_margin_deg: phase_margin,
@@ -190,7 +186,15 @@ fn identify_dispatch(cmd: Command) -> Result<ExitCode> {
                     "--joint: the joint fit takes no --window or --inner-gain"
                 ));
             }
-            joint_cmd(&data, &j, &order, &delay, &disturbance, integrator, json)
+            joint_cmd(
+                &data,
+                &j,
+                &order,
+                &delay,
+                disturbance.name(),
+                integrator,
+                json,
+            )
         }
         Command::Identify {
             data,
@@ -206,7 +210,7 @@ fn identify_dispatch(cmd: Command) -> Result<ExitCode> {
             &data,
             &order,
             &delay,
-            &disturbance,
+            disturbance.name(),
             integrator,
             &IdentFlags { window, inner_gain },
             json,
@@ -704,12 +708,7 @@ fn design_problem(a: &DesignArgs) -> Result<(Plant, loopstudio::design::DesignSp
             a.structure
         )
     })?;
-    let method = Method::parse(&a.method).ok_or_else(|| {
-        anyhow!(
-            "--method '{}': expected optimal, wise-pid or robust",
-            a.method
-        )
-    })?;
+    let method = a.method.method();
     let default_obj = if method == Method::Robust {
         "iae"
     } else {
@@ -732,8 +731,7 @@ fn design_problem(a: &DesignArgs) -> Result<(Plant, loopstudio::design::DesignSp
         .iter()
         .map(|c| Constraint::parse(c).with_context(|| format!("--constraint '{c}'")))
         .collect::<Result<Vec<_>>>()?;
-    let form = PidForm::parse(&a.form)
-        .ok_or_else(|| anyhow!("--form '{}': expected ideal, parallel or series", a.form))?;
+    let form = a.form.form();
     if !(a.filter > 0.0) {
         return Err(anyhow!("--filter {}: must be > 0", a.filter));
     }

@@ -34,6 +34,94 @@ pub enum InputArg {
     Setpoint,
 }
 
+/// The form of reported PID parameters (`--form`).
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum FormArg {
+    /// Kc (1 + 1/(Ti s) + Td s/(1 + Td s/N)).
+    Ideal,
+    /// Kp + Ki/s + Kd s/(1 + Tf s).
+    Parallel,
+    /// Kc (1 + 1/(Ti s)) (1 + Td s)/(1 + Td s/N).
+    Series,
+}
+
+impl FormArg {
+    pub fn form(self) -> loopstudio::controller::PidForm {
+        use loopstudio::controller::PidForm;
+        match self {
+            FormArg::Ideal => PidForm::Ideal,
+            FormArg::Parallel => PidForm::Parallel,
+            FormArg::Series => PidForm::Series,
+        }
+    }
+}
+
+/// The controller structure of a tuning rule (`tune --structure`).
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum StructureArg {
+    P,
+    Pi,
+    Pid,
+}
+
+impl StructureArg {
+    pub fn structure(self) -> loopstudio::design::rules::Structure {
+        use loopstudio::design::rules::Structure;
+        match self {
+            StructureArg::P => Structure::P,
+            StructureArg::Pi => Structure::Pi,
+            StructureArg::Pid => Structure::Pid,
+        }
+    }
+}
+
+/// The design method (`design --method`).
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum MethodArg {
+    /// Constrained optimisation of the objective.
+    Optimal,
+    /// Weighted ISE with the maximum-gain-margin Kc (METHODS 13).
+    WisePid,
+    /// Desired closed-loop response, lambda search.
+    Robust,
+}
+
+impl MethodArg {
+    pub fn method(self) -> loopstudio::design::optimal::Method {
+        use loopstudio::design::optimal::Method;
+        match self {
+            MethodArg::Optimal => Method::Optimal,
+            MethodArg::WisePid => Method::WisePid,
+            MethodArg::Robust => Method::Robust,
+        }
+    }
+}
+
+/// The unknown load disturbance that `identify` removes (`--disturbance`).
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum LoadModelArg {
+    /// No disturbance (frequency weight q = 0).
+    None,
+    /// A step (q = 1, with trimming).
+    Step,
+    /// A ramp (q = 2, with trimming).
+    Ramp,
+    /// Up to a ramp with a margin (q = 3, with trimming).
+    Auto,
+}
+
+impl LoadModelArg {
+    /// The name as written on the command line (and in the JSON output).
+    pub fn name(self) -> &'static str {
+        match self {
+            LoadModelArg::None => "none",
+            LoadModelArg::Step => "step",
+            LoadModelArg::Ramp => "ramp",
+            LoadModelArg::Auto => "auto",
+        }
+    }
+}
+
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Margins, stability and sensitivity peaks of a loop, or the properties of a plant alone.
@@ -164,9 +252,9 @@ pub enum Command {
         /// auto | VALUE (s)
         #[arg(allow_hyphen_values = true, long, default_value = "auto")]
         delay: String,
-        /// none | step | ramp | auto: the unknown load disturbance to remove (frequency weight q = 0, 1, 2, 3 with trimming)
-        #[arg(allow_hyphen_values = true, long, default_value = "none")]
-        disturbance: String,
+        /// The unknown load disturbance to remove (frequency weight q = 0, 1, 2, 3 with trimming)
+        #[arg(long, value_enum, default_value = "none")]
+        disturbance: LoadModelArg,
         /// The record is a relay + integrator test.
         #[arg(long)]
         integrator: bool,
@@ -213,12 +301,11 @@ pub enum Command {
         /// zn-ultimate | zn-step | tyreus-luyben | ah-relay | ah-phase-margin | imc | simc | amigo | lee | all
         #[arg(allow_hyphen_values = true, long)]
         rule: String,
-        /// p | pi | pid
-        #[arg(allow_hyphen_values = true, long, default_value = "pid")]
-        structure: String,
-        /// Form of the reported parameters: ideal | parallel | series.
-        #[arg(allow_hyphen_values = true, long, default_value = "ideal")]
-        form: String,
+        #[arg(long, value_enum, default_value = "pid")]
+        structure: StructureArg,
+        /// Form of the reported parameters.
+        #[arg(long, value_enum, default_value = "ideal")]
+        form: FormArg,
         /// IMC / Lee closed-loop time constant (default: 0.8 theta (PID) or 1.7 theta (PI) for imc, theta for lee).
         #[arg(allow_hyphen_values = true, long)]
         lambda: Option<f64>,
@@ -328,9 +415,9 @@ pub struct DesignArgs {
     /// p | pi | pid | pid2dof | high-order[:N]
     #[arg(allow_hyphen_values = true, long, default_value = "pid")]
     pub structure: String,
-    /// optimal (constrained optimisation) | wise-pid (weighted ISE, maximum-gain-margin Kc) | robust (desired response, lambda search)
-    #[arg(allow_hyphen_values = true, long, default_value = "optimal")]
-    pub method: String,
+    /// The design method.
+    #[arg(long, value_enum, default_value = "optimal")]
+    pub method: MethodArg,
     /// ise | iae | itae | tise:K (default: ise; iae for --method robust)
     #[arg(allow_hyphen_values = true, long)]
     pub objective: Option<String>,
@@ -350,9 +437,9 @@ pub struct DesignArgs {
     /// A constraint such as "gm>=2", "gml<=1.8", "pm>=45", "ms<=1.6", "mt<=1.3", "rho>=0.5", "dm>=0.2", "overshoot<=0.05" (repeatable).
     #[arg(allow_hyphen_values = true, long = "constraint")]
     pub constraints: Vec<String>,
-    /// Form of the reported PID parameters: ideal | parallel | series.
-    #[arg(allow_hyphen_values = true, long, default_value = "ideal")]
-    pub form: String,
+    /// Form of the reported PID parameters.
+    #[arg(long, value_enum, default_value = "ideal")]
+    pub form: FormArg,
     /// Iteration limit of the local solver.
     #[arg(
         allow_hyphen_values = true,
