@@ -274,6 +274,10 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
     // the controller table only where there are controllers (an identification study has none)
     let tuning = super::has_controller_rows(results);
     let plants = super::has_plant_rows(results);
+    // the plant table first, as in summary.md
+    if plants {
+        plant_table(&mut s, results, &links);
+    }
     if !tables.is_empty() {
         s.push_str("<h2>Normalised tuning table</h2>\n<p>K, tau and theta of the plant as the rules see it (exact, or Skogestad's half rule); GM, PM, Ms of the loop; IAE of a unit load step at the plant input. Click a header to sort.</p>\n");
     }
@@ -283,9 +287,6 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
             TableLayout::Long => norm_long(&mut s, k, t, &links),
             TableLayout::Wide => norm_wide(&mut s, k, t, &links),
         }
-    }
-    if plants {
-        plant_table(&mut s, results, &links);
     }
     if tuning {
         if !tables.is_empty() || plants {
