@@ -435,4 +435,218 @@ mod tests {
             assert_eq!(g, h, "{e} -> {}", g.to_expression());
         }
     }
+
+    /// `Tf` from descending coefficients (tests only).
+    fn tf(num: &[f64], den: &[f64]) -> Tf {
+        Tf::new(Poly::from_descending(num), Poly::from_descending(den)).unwrap()
+    }
+
+    fn close(a: Complex64, b: Complex64) -> bool {
+        (a - b).norm() <= 1e-14 * (1.0 + b.norm())
+    }
+
+    /// Sorted by real, then imaginary part.
+    fn sorted(mut v: Vec<Complex64>) -> Vec<Complex64> {
+        v.sort_by(|a, b| (a.re, a.im).partial_cmp(&(b.re, b.im)).unwrap());
+        v
+    }
+
+    #[test]
+    fn common_powers_of_s_cancel_exactly() {
+        // 2s / (3s^3 + s^2) = 2 / (3s^2 + s): one factor s removed from both
+        let t = tf(&[2.0, 0.0], &[3.0, 1.0, 0.0, 0.0]);
+        assert_eq!(t.num.coeffs(), &[2.0]);
+        assert_eq!(t.den.coeffs(), &[0.0, 1.0, 3.0]);
+        assert_eq!(t.integrators(), 1);
+        // the product s * 1/(s(s+1)) cancels to 1/(s+1)
+        let p = tf(&[1.0, 0.0], &[1.0]).mul(&tf(&[1.0], &[1.0, 1.0, 0.0]));
+        assert_eq!(p.num.coeffs(), &[1.0]);
+        assert_eq!(p.den.coeffs(), &[1.0, 1.0]);
+        assert_eq!(Tf::gain(-2.5).num.coeffs(), &[-2.5]);
+        assert_eq!(Tf::gain(-2.5).den.coeffs(), &[1.0]);
+    }
+
+    #[test]
+    fn rational_values_by_hand() {
+        // 1/(s+1) at s = j: 1/(1+j) = (1-j)/2
+        let g = tf(&[1.0], &[1.0, 1.0]);
+        assert!(close(g.eval_jw(1.0), Complex64::new(0.5, -0.5)));
+        // (s+3)/(s+1) at s = 1+j: (4+j)/(2+j) = (4+j)(2-j)/5 = (9-2j)/5
+        let h = tf(&[1.0, 3.0], &[1.0, 1.0]);
+        assert!(close(h.eval(Complex64::new(1.0, 1.0)), Complex64::new(1.8, -0.4)));
+        // (s+3)/(s+1) + 2/(s+2) = (s^2 + 7s + 8)/((s+1)(s+2))
+        let sum = h.add(&tf(&[2.0], &[1.0, 2.0]));
+        assert_eq!(sum.num.coeffs(), &[8.0, 7.0, 1.0]);
+        assert_eq!(sum.den.coeffs(), &[2.0, 3.0, 1.0]);
+        // products multiply numerators and denominators
+        let prod = h.mul(&tf(&[2.0], &[1.0, 2.0]));
+        assert_eq!(prod.num.coeffs(), &[6.0, 2.0]);
+        assert_eq!(prod.den.coeffs(), &[2.0, 3.0, 1.0]);
+        let sc = h.scale(-3.0);
+        assert_eq!(sc.num.coeffs(), &[-9.0, -3.0]);
+        assert_eq!(sc.den.coeffs(), &[1.0, 1.0]);
+    }
+
+    #[test]
+    fn degrees_gains_and_limits() {
+        // (s+1)/(s^3 + 2s^2 + 3s + 4): relative degree 3 - 1 = 2
+        let g = tf(&[1.0, 1.0], &[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(g.relative_degree(), Some(2));
+        assert_eq!(g.high_frequency_value(), Some(0.0));
+        // strictly proper by one: limit 0
+        assert_eq!(tf(&[1.0], &[1.0, 1.0]).high_frequency_value(), Some(0.0));
+        // biproper (2s + 1)/(4s + 3): relative degree 0, limit 2/4
+        let b = tf(&[2.0, 1.0], &[4.0, 3.0]);
+        assert_eq!(b.relative_degree(), Some(0));
+        assert_eq!(b.high_frequency_value(), Some(0.5));
+        // improper s^2/(s+1): no limit
+        let imp = tf(&[1.0, 0.0, 0.0], &[1.0, 1.0]);
+        assert_eq!(imp.relative_degree(), Some(-1));
+        assert_eq!(imp.high_frequency_value(), None);
+        // the zero function: no relative degree, limit 0
+        let z = Tf::new(Poly::new(vec![]), Poly::constant(1.0)).unwrap();
+        assert_eq!(z.relative_degree(), None);
+        assert_eq!(z.high_frequency_value(), Some(0.0));
+        // 6/(s+4): G(0) = 1.5; an integrator has none
+        assert_eq!(tf(&[6.0], &[1.0, 4.0]).dc_value(), Some(1.5));
+        assert_eq!(tf(&[6.0], &[1.0, 4.0, 0.0]).dc_value(), None);
+        // 1/(s^2 (s+1)): two integrators
+        assert_eq!(tf(&[1.0], &[1.0, 1.0, 0.0, 0.0]).integrators(), 2);
+    }
+
+    #[test]
+    fn poles_zeros_and_counts() {
+        // (s + 2)/((s + 1)(s - 3)(s - 5)): poles -1, 3, 5; zero -2
+        let g = Plant::rational(tf(&[1.0, 2.0], &[1.0, -7.0, 7.0, 15.0])).unwrap();
+        let p = sorted(g.poles());
+        let want = [-1.0, 3.0, 5.0];
+        assert_eq!(p.len(), 3);
+        for (a, b) in p.iter().zip(want) {
+            assert!(close(*a, Complex64::new(b, 0.0)), "{a} vs {b}");
+        }
+        let z = g.zeros();
+        assert_eq!(z.len(), 1);
+        assert!(close(z[0], Complex64::new(-2.0, 0.0)));
+        assert_eq!(g.tf.poles().len(), 3);
+        assert_eq!(g.tf.zeros().len(), 1);
+        assert_eq!(g.rhp_poles(), 2);
+        assert_eq!(g.unstable_type(), Some(UnstableType::II));
+        // three RHP poles: the "other" type
+        let o = Plant::parse("1/((s-1)(s-2)(s-3))").unwrap();
+        assert_eq!(o.unstable_type(), Some(UnstableType::Other));
+        assert_eq!(Plant::parse("1/(s+1)").unwrap().unstable_type(), None);
+        assert_eq!(Plant::parse("1/(s^2(s+1))").unwrap().integrators(), 2);
+        // 4/(s(3s + 2)): lim s G(s) = 4/2
+        assert_eq!(Plant::parse("4/(s(3s+2))").unwrap().integrating_gain(), 2.0);
+        assert_eq!(Plant::parse("4/(s(3s+2))").unwrap().static_gain(), None);
+        assert_eq!(Plant::parse("6/(s+4)").unwrap().static_gain(), Some(1.5));
+        assert_eq!(
+            Plant::parse("1/(s(s^2+1))").unwrap().class(),
+            PlantClass::Marginal
+        );
+    }
+
+    #[test]
+    fn class_names() {
+        assert_eq!(PlantClass::Stable.as_str(), "stable");
+        assert_eq!(PlantClass::Integrating.as_str(), "integrating");
+        assert_eq!(PlantClass::Unstable.as_str(), "unstable");
+        assert_eq!(PlantClass::Marginal.as_str(), "marginal");
+    }
+
+    #[test]
+    fn constructors_and_exact_delay() {
+        let g = Plant::fopdt(2.0, 3.0, 0.5).unwrap();
+        assert_eq!(g.tf.num.coeffs(), &[2.0]);
+        assert_eq!(g.tf.den.coeffs(), &[1.0, 3.0]);
+        assert_eq!(g.delay, 0.5);
+        let r = Plant::rational(tf(&[2.0], &[3.0, 1.0])).unwrap();
+        assert_eq!(r, Plant::fopdt(2.0, 3.0, 0.0).unwrap());
+        let p = Plant::parse("2*exp(-0.5s)/(3s+1)").unwrap();
+        assert_eq!(p, g);
+        // 2/(1 + 3j w) * exp(-0.5 j w) at w = 2: 2/(1+6j) * exp(-j)
+        let want = Complex64::new(2.0, 0.0) / Complex64::new(1.0, 6.0)
+            * Complex64::new(1f64.cos(), -(1f64.sin()));
+        assert!(close(g.freq_response(2.0), want));
+        // G(s) at s = 1 + j: 2/(4 + 3j) * exp(-0.5 (1 + j))
+        let s = Complex64::new(1.0, 1.0);
+        let want = Complex64::new(2.0, 0.0) / Complex64::new(4.0, 3.0)
+            * Complex64::from_polar((-0.5f64).exp(), -0.5);
+        assert!(close(g.eval(s), want), "{} vs {want}", g.eval(s));
+        // delays add in series: 0.5 + 0.25
+        let h = Plant::parse("exp(-0.25s)/(s+1)").unwrap();
+        let gh = g.series(&h);
+        assert_eq!(gh.delay, 0.75);
+        assert_eq!(gh.tf.den.coeffs(), &[1.0, 4.0, 3.0]);
+    }
+
+    #[test]
+    fn expressions_are_exact_strings() {
+        let e = |s: &str| Plant::parse(s).unwrap().to_expression();
+        assert_eq!(e("exp(-0.4s)/(s-1)"), "exp(-0.4*s)/(s - 1)");
+        assert_eq!(e("2exp(-s)/(s+1)"), "2*exp(-s)/(s + 1)");
+        assert_eq!(e("(3s+1)/(s^2+1)"), "(3*s + 1)/(s^2 + 1)");
+        assert_eq!(e("(3s+1)exp(-2s)/(s^2+1)"), "(3*s + 1)*exp(-2*s)/(s^2 + 1)");
+        assert_eq!(e("-2/(s+1)"), "-2/(s + 1)");
+        assert_eq!(e("-2s/(s+1)"), "-2*s/(s + 1)");
+        assert_eq!(e("1/(s+1)"), "1/(s + 1)");
+        assert_eq!(e("2"), "2");
+        assert_eq!(e("exp(-3s)"), "exp(-3*s)");
+        let g = Plant::parse("exp(-0.4s)/(s-1)").unwrap();
+        assert_eq!(format!("{g}"), "exp(-0.4*s)/(s - 1)");
+    }
+
+    #[test]
+    fn pade_coefficients() {
+        // diagonal Padé of exp(-x): P(x) = 1 + x/2 + x^2/12 (n = 2),
+        // 1 + x/2 + x^2/10 + x^3/120 (n = 3); x = theta s with theta = 0.5
+        let g = Plant::new(Poly::constant(1.0), Poly::constant(1.0), 0.5).unwrap();
+        let c = |t: &Tf| (t.num.coeffs().to_vec(), t.den.coeffs().to_vec());
+        let eq = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-15)
+        };
+        let (n2, d2) = c(&g.pade(2));
+        assert!(eq(&d2, &[1.0, 0.25, 0.25 / 12.0]), "{d2:?}");
+        assert!(eq(&n2, &[1.0, -0.25, 0.25 / 12.0]), "{n2:?}");
+        let (n3, d3) = c(&g.pade(3));
+        assert!(eq(&d3, &[1.0, 0.25, 0.025, 0.125 / 120.0]), "{d3:?}");
+        assert!(eq(&n3, &[1.0, -0.25, 0.025, -0.125 / 120.0]), "{n3:?}");
+        let (n1, d1) = c(&g.pade(1));
+        assert!(eq(&d1, &[1.0, 0.25]) && eq(&n1, &[1.0, -0.25]));
+        // order 0 or no delay: the rational part itself
+        assert_eq!(g.pade(0), g.tf);
+        let r = Plant::parse("1/(s+1)").unwrap();
+        assert_eq!(r.pade(3), r.tf);
+        // ... exactly as stored, even an uncancelled s/(s(s+1)) built field by field (a product
+        // with the Padé factor would cancel the s)
+        let raw = Tf {
+            num: Poly::new(vec![0.0, 1.0]),
+            den: Poly::new(vec![0.0, 1.0, 1.0]),
+        };
+        for (delay, n) in [(1.0, 0), (0.0, 2)] {
+            let g = Plant {
+                tf: raw.clone(),
+                delay,
+            };
+            assert_eq!(g.pade(n), raw, "delay {delay}, n {n}");
+        }
+    }
+
+    #[test]
+    fn axis_and_rhp_tests() {
+        let c = Complex64::new;
+        // |re| <= 1e-9 max(|p|, 1): 2e-9 at |p| ~ 5 is on the axis (tolerance 5e-9)
+        assert!(is_on_axis_nonzero(c(2e-9, 5.0)));
+        assert!(is_on_axis_nonzero(c(0.0, 2.0)));
+        assert!(!is_on_axis_nonzero(c(0.0, 0.0)));
+        assert!(!is_on_axis_nonzero(c(-0.5, 1.0)));
+        assert!(!is_on_axis_nonzero(c(2e-9, 1.0)));
+        assert!(is_rhp(c(1.0, 0.0)));
+        assert!(is_rhp(c(1e-6, 1.0)));
+        assert!(!is_rhp(c(2e-9, 5.0)));
+        assert!(!is_rhp(c(-1.0, 0.0)));
+        assert!(!is_rhp(c(0.0, 0.0)));
+        assert_eq!(count_rhp(&[c(1.0, 0.0), c(-1.0, 0.0), c(2.0, 3.0)]), 2);
+        assert_eq!(count_rhp(&[]), 0);
+    }
 }
