@@ -448,8 +448,8 @@ impl FastEval {
         let l_at = |i: usize| pid_at(p, self.w[i], 1.0, 1.0) * self.g[i];
         let mut prev = l_at(0);
         if self.m0 == 0 && p.ki == 0.0 {
-            let l0 = prev;
-            if l0.re < 0.0 && l0.im.abs() < 1e-9 * l0.norm() {
+            let l0 = pid_at(p, 0.0, 1.0, 1.0) * self.plant.freq_response(0.0); // exact, real
+            if l0.re < 0.0 {
                 ks.push(1.0 / l0.norm());
             }
         }
@@ -565,5 +565,340 @@ mod tests {
         let fe = FastEval::new(&plant).unwrap();
         let c = Controller::parse("pi:kc=3,ti=1").unwrap();
         assert!(!fe.eval(c.as_pid().unwrap(), false).stable);
+    }
+
+    fn pid(kp: f64, ki: f64, kd: f64, tf: f64, b: f64, c: f64) -> Pid {
+        Pid {
+            kp,
+            ki,
+            kd,
+            tf,
+            b,
+            c,
+            ..Pid::pi(1.0, 1.0).unwrap()
+        }
+    }
+
+    /// `(1/2pi) int |B(jw)/A(jw)|^2 dw` for `A = a0 s^3 + a1 s^2 + a2 s + a3`, `B = b0 s^2 + b1 s
+    /// + b2` (the third-order entry of the ISE table, Åström, Introduction to Stochastic Control
+    /// Theory, ch. 5, table 5.1).
+    fn ise3(a: [f64; 4], b: [f64; 3]) -> f64 {
+        let ([a0, a1, a2, a3], [b0, b1, b2]) = (a, b);
+        (b0 * b0 * a2 * a3 + (b1 * b1 - 2.0 * b0 * b2) * a0 * a3 + b2 * b2 * a0 * a1)
+            / (2.0 * a0 * a3 * (a1 * a2 - a0 * a3))
+    }
+
+    /// The Parseval ISE of a delay-free loop against the closed form of the ISE table: PI and
+    /// PID with set-point weights on `1/(s+1)`.
+    #[test]
+    fn ise_matches_the_closed_form_without_delay() {
+        let plant = Plant::parse("1/(s+1)").unwrap();
+        let fe = FastEval::new(&plant).unwrap();
+        let rel = |x: f64, y: f64| (x - y).abs() / y;
+        // PI (kd = 0): A = s^2 + (1 + kp) s + ki; load Y = 1/A, set point E = (s + 1 + (1-b) kp)/A
+        for (kp, ki, b) in [(2.0, 1.5, 1.0), (2.0, 1.5, 0.5), (0.5, 0.2, 0.0)] {
+            let f = fe.eval(&pid(kp, ki, 0.0, 0.0, b, 1.0), false);
+            assert!(f.stable);
+            // the second-order entry: (b0^2 a2 + b1^2 a0)/(2 a0 a1 a2) for B = b0 s + b1
+            let b1 = 1.0 + (1.0 - b) * kp;
+            let load = 1.0 / (2.0 * ki * (1.0 + kp));
+            let sp = (ki + b1 * b1) / (2.0 * (1.0 + kp) * ki);
+            assert!(
+                rel(f.ise_load, load) < 1e-6,
+                "{kp} {ki}: load {} vs {load}",
+                f.ise_load
+            );
+            assert!(
+                rel(f.ise_setpoint, sp) < 1e-6,
+                "{kp} {ki} {b}: sp {} vs {sp}",
+                f.ise_setpoint
+            );
+        }
+        // PID with a filter: A = tf s^3 + (1 + tf + kp tf + kd) s^2 + (1 + kp + ki tf) s + ki,
+        // load B = tf s + 1, set point B = tf s^2 + (1 + tf + (1-b) kp tf + (1-c) kd) s + 1 + (1-b) kp
+        let (kp, ki, kd, tf, b, c) = (2.0, 1.5, 0.2, 0.5, 0.6, 0.2);
+        let a = [tf, 1.0 + tf + kp * tf + kd, 1.0 + kp + ki * tf, ki];
+        let load = ise3(a, [0.0, tf, 1.0]);
+        let sp = ise3(
+            a,
+            [
+                tf,
+                1.0 + tf + (1.0 - b) * kp * tf + (1.0 - c) * kd,
+                1.0 + (1.0 - b) * kp,
+            ],
+        );
+        let f = fe.eval(&pid(kp, ki, kd, tf, b, c), false);
+        assert!(
+            rel(f.ise_load, load) < 1e-6,
+            "pid load {} vs {load}",
+            f.ise_load
+        );
+        assert!(
+            rel(f.ise_setpoint, sp) < 1e-6,
+            "pid sp {} vs {sp}",
+            f.ise_setpoint
+        );
+        // unit weights, and a derivative weight alone (b = 1, c = 0.2)
+        for c in [1.0, 0.2] {
+            let f1 = fe.eval(&pid(kp, ki, kd, tf, 1.0, c), false);
+            let sp1 = ise3(a, [tf, 1.0 + tf + (1.0 - c) * kd, 1.0]);
+            assert!(
+                rel(f1.ise_setpoint, sp1) < 1e-6,
+                "c {c}: sp {} vs {sp1}",
+                f1.ise_setpoint
+            );
+            assert!(
+                rel(f1.ise_load, load) < 1e-6,
+                "c {c}: load {} vs {load}",
+                f1.ise_load
+            );
+        }
+        // |S| rises monotonically to 1 for P control of 1/(s+1) (no interior peak), |T| falls:
+        // the grid's extremes at its ends w = 30 and w = 1e-4
+        let f = fe.eval(&pid(2.0, 0.0, 0.0, 0.0, 1.0, 1.0), false);
+        let l = |w: f64| Complex64::new(2.0, 0.0) / Complex64::new(1.0, w);
+        assert!(
+            (f.ms - 1.0 / (1.0 + l(30.0)).norm()).abs() < 1e-12,
+            "{}",
+            f.ms
+        );
+        assert!(
+            (f.mt - l(1e-4).norm() / (1.0 + l(1e-4)).norm()).abs() < 1e-12,
+            "{}",
+            f.mt
+        );
+        // P control of the integrator 1/s: E = 1/(s + K), ISE = 1/(2K)
+        let fi = FastEval::new(&Plant::parse("1/s").unwrap()).unwrap();
+        let f = fi.eval(&pid(2.0, 0.0, 0.0, 0.0, 1.0, 1.0), false);
+        assert!(f.stable);
+        assert!(rel(f.ise_setpoint, 0.25) < 1e-6, "{}", f.ise_setpoint);
+    }
+
+    /// P control of `exp(-s)/(s+1)` with K = 2: the margins in closed form. The phase crossings
+    /// solve `w + atan w = (2k+1) pi` (bisection), `1/|L| = sqrt(1 + w^2)/K`; the gain crossover
+    /// is `w = sqrt(K^2 - 1)`, PM = 180 - (atan w + w) deg, DM = PM/w.
+    #[test]
+    fn margins_of_a_p_loop_in_closed_form() {
+        let plant = Plant::parse("exp(-s)/(s+1)").unwrap();
+        let fe = FastEval::new(&plant).unwrap();
+        let k = 2.0;
+        let p = pid(k, 0.0, 0.0, 0.0, 1.0, 1.0);
+        let f = fe.eval(&p, true);
+        assert!(f.stable);
+        let root = |target: f64| {
+            let (mut a, mut b) = (0.0f64, 100.0f64);
+            for _ in 0..200 {
+                let m = 0.5 * (a + b);
+                if m + m.atan() < target {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            0.5 * (a + b)
+        };
+        let pi = std::f64::consts::PI;
+        // the grid ends at w_hi = 30: crossings with (2k+1) pi - pi/2 < 30
+        let want: Vec<f64> = (0..5)
+            .map(|j| root((2 * j + 1) as f64 * pi))
+            .filter(|&w| w < 30.0)
+            .map(|w| (1.0 + w * w).sqrt() / k)
+            .collect();
+        let ks = fe.critical_multipliers(&p);
+        assert_eq!(ks.len(), want.len(), "{ks:?} vs {want:?}");
+        for (a, b) in ks.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-9 * b, "{a} vs {b}");
+        }
+        assert!((f.gm_upper.unwrap() - want[0]).abs() < 1e-9 * want[0]);
+        assert_eq!(f.gm_lower, None);
+        let wc = (k * k - 1.0f64).sqrt();
+        let pm = 180.0 - (wc.atan() + wc).to_degrees();
+        assert!((f.pm.unwrap() - pm).abs() < 1e-8, "{:?} vs {pm}", f.pm);
+        let dm = pm.to_radians() / wc;
+        assert!((f.dm.unwrap() - dm).abs() < 1e-9, "{:?} vs {dm}", f.dm);
+        // |S| peaks: 1/rho
+        assert_eq!(f.rho, 1.0 / f.ms);
+        // without margins: none computed
+        let g = fe.eval(&p, false);
+        assert_eq!((g.pm, g.dm, g.gm_upper), (None, None, None));
+        assert_eq!(g.ms, f.ms);
+    }
+
+    /// A static loop `L = -0.5` (the plant -1, P gain 0.5): the crossing at w = 0 gives the
+    /// multiplier 2, |S| = 2 and |T| = 1 everywhere.
+    #[test]
+    fn static_negative_loop() {
+        let fe = FastEval::new(&Plant::parse("-1").unwrap()).unwrap();
+        let p = pid(0.5, 0.0, 0.0, 0.0, 1.0, 1.0);
+        assert_eq!(fe.critical_multipliers(&p), vec![2.0]);
+        let f = fe.eval(&p, true);
+        assert!(f.stable);
+        assert_eq!(f.gm_upper, Some(2.0));
+        assert_eq!(f.gm_lower, None);
+        assert!(
+            (f.ms - 2.0).abs() < 1e-12 && (f.mt - 1.0).abs() < 1e-12,
+            "{f:?}"
+        );
+    }
+
+    /// The lower gain margin, the delay margin and the phase-crossing multipliers of the loops
+    /// of `agrees_with_the_reference_paths` against the reference analysis.
+    #[test]
+    fn lower_margin_delay_margin_and_multipliers_agree_with_the_analysis() {
+        for (g, spec) in [
+            ("exp(-s)/(s+1)", "pid:kc=0.7925,ti=0.8196,td=0.4359,n=10"),
+            ("exp(-0.4s)/(s-1)", "pid:kc=2.253,ti=1.473,td=0.1945,n=10"),
+            ("exp(-s)/s", "pi:kc=0.35,ti=13.4"),
+        ] {
+            let plant = Plant::parse(g).unwrap();
+            let c = Controller::parse(spec).unwrap();
+            let p = c.as_pid().unwrap();
+            let fe = FastEval::new(&plant).unwrap();
+            let f = fe.eval(p, true);
+            let a = analyze_loop(&c, &plant).unwrap();
+            let rel = |x: f64, y: f64| (x - y).abs() / y.abs();
+            assert_eq!(f.gm_lower.is_some(), a.gain_margin_lower.is_some(), "{g}");
+            if let (Some(x), Some(y)) = (f.gm_lower, a.gain_margin_lower) {
+                assert!(rel(x, y) < 1e-8, "{g}: gm lower {x} vs {y}");
+            }
+            let (x, y) = (f.dm.unwrap(), a.delay_margin.unwrap());
+            assert!(rel(x, y) < 1e-7, "{g}: dm {x} vs {y}");
+            assert!((f.rho - a.robustness_index).abs() < 1e-7, "{g}: rho");
+            // the fast grid ends at w_hi: compare the crossings below it
+            let ks = fe.critical_multipliers(p);
+            let mut want = a.phase_crossover_multipliers.clone();
+            want.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            assert!(!ks.is_empty(), "{g}");
+            for k in &ks[..2.min(ks.len())] {
+                assert!(
+                    want.iter().any(|w| rel(*k, *w) < 1e-8),
+                    "{g}: {k} not in {want:?}"
+                );
+            }
+        }
+    }
+
+    /// The local |S| and |T| peaks against a fine independent scan of the exact response.
+    #[test]
+    fn sensitivity_peaks_match_a_fine_scan() {
+        let plant = Plant::parse("exp(-s)/(s+1)").unwrap();
+        let fe = FastEval::new(&plant).unwrap();
+        let p = pid(1.2, 0.9, 0.3, 0.03, 1.0, 1.0);
+        let f = fe.eval(&p, false);
+        assert!(f.stable);
+        // |S| and |T| on 400k log-spaced points between the grid's ends
+        let (lo, hi) = (fe.w_lo().ln(), 30f64.ln());
+        let m = 400_000;
+        let mut s = Vec::with_capacity(m);
+        let mut t = Vec::with_capacity(m);
+        for i in 0..m {
+            let w = (lo + (hi - lo) * i as f64 / (m - 1) as f64).exp();
+            let l = pid_at(&p, w, 1.0, 1.0) * plant.freq_response(w);
+            s.push(1.0 / (1.0 + l).norm());
+            t.push(l.norm() / (1.0 + l).norm());
+        }
+        let peaks = |v: &[f64]| -> Vec<f64> {
+            let mut idx: Vec<usize> = (1..v.len() - 1)
+                .filter(|&i| v[i] > v[i - 1] && v[i] >= v[i + 1])
+                .collect();
+            idx.sort_by(|&a, &b| v[b].partial_cmp(&v[a]).unwrap());
+            idx.truncate(PEAKS);
+            idx.sort();
+            idx.iter().map(|&i| v[i]).collect()
+        };
+        let (ps, pt) = (peaks(&s), peaks(&t));
+        assert!(ps.len() >= 2 && pt.len() >= 2, "{ps:?} {pt:?}");
+        for (k, want) in ps.iter().enumerate() {
+            assert!(
+                (f.s_peaks[k] - want).abs() < 1e-6,
+                "S peak {k}: {:?} vs {ps:?}",
+                f.s_peaks
+            );
+        }
+        for (k, want) in pt.iter().enumerate() {
+            assert!(
+                (f.t_peaks[k] - want).abs() < 1e-6,
+                "T peak {k}: {:?} vs {pt:?}",
+                f.t_peaks
+            );
+        }
+        let smax = ps.iter().copied().fold(0.0, f64::max);
+        let tmax = pt.iter().copied().fold(0.0, f64::max);
+        assert!((f.ms - smax).abs() < 1e-6 && (f.mt - tmax).abs() < 1e-6);
+        // asking for the largest peak only leaves the others zero
+        let g = fe.eval_with(
+            &p,
+            &Needs {
+                s_peaks: false,
+                t_peaks: false,
+                ..Needs::all()
+            },
+        );
+        assert_eq!(g.ms, f.ms);
+        assert_eq!(g.mt, f.mt);
+        assert_eq!(g.s_peaks.iter().filter(|v| **v != 0.0).count(), 1);
+        assert_eq!(g.t_peaks.iter().filter(|v| **v != 0.0).count(), 1);
+        assert_eq!(g.ise_load, f.ise_load);
+    }
+
+    /// The grid of `exp(-s)/(s+1)` by hand: w from 1e-4 (1e-4 times the slowest time scale) to
+    /// 30; per decade max(32, ceil(ln 10 * top * theta / 0.35)) panels (even), top the decade's
+    /// end capped at 20/theta: 32 each up to 1, 66 on [1, 10], 64 on [10, 30]: 1 + 32*4 + 66 + 64.
+    #[test]
+    fn grid_by_hand() {
+        let fe = FastEval::new(&Plant::parse("exp(-s)/(s+1)").unwrap()).unwrap();
+        assert!((fe.w_lo() - 1e-4).abs() < 1e-19);
+        assert_eq!(fe.grid_len(), 1 + 32 * 4 + 66 + 64);
+    }
+
+    /// `L = -0.5 exp(-s)/(s+1)` (P gain 0.25 on `-2 exp(-s)/(s+1)`, `L(0) = -0.5 < 0`): the
+    /// crossing at w = 0 gives the multiplier 2 (as in the reference analysis,
+    /// `phase_crossings`), the others solve `w + atan w = 2 k pi` with `1/|L| = 2 sqrt(1 + w^2)`.
+    #[test]
+    fn negative_dc_loop_has_its_crossing_at_zero() {
+        let plant = Plant::parse("-2exp(-s)/(s+1)").unwrap();
+        let fe = FastEval::new(&plant).unwrap();
+        let p = pid(0.25, 0.0, 0.0, 0.0, 1.0, 1.0);
+        let root = |target: f64| {
+            let (mut a, mut b) = (0.0f64, 100.0f64);
+            for _ in 0..200 {
+                let m = 0.5 * (a + b);
+                if m + m.atan() < target {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            0.5 * (a + b)
+        };
+        let pi = std::f64::consts::PI;
+        let mut want = vec![2.0];
+        want.extend(
+            (1..6)
+                .map(|k| root(2.0 * k as f64 * pi))
+                .filter(|&w| w < 30.0)
+                .map(|w| 2.0 * (1.0 + w * w).sqrt()),
+        );
+        let ks = fe.critical_multipliers(&p);
+        assert_eq!(ks.len(), want.len(), "{ks:?} vs {want:?}");
+        for (a, b) in ks.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-9 * b, "{a} vs {b}");
+        }
+        let c = Controller::parse("p:kc=0.25").unwrap();
+        let a = analyze_loop(&c, &plant).unwrap();
+        assert_eq!(a.phase_crossover_multipliers.first(), Some(&2.0));
+        let f = fe.eval(&p, true);
+        assert!(f.stable);
+        assert_eq!(f.gm_upper, Some(2.0));
+        assert_eq!(a.gain_margin_upper, Some(2.0));
+    }
+
+    /// A filtered D term alone on `1/(s+1)`: `L = s/((0.1 s + 1)(s + 1))`, phase in (-90, 90)
+    /// degrees, `L(0) = 0`: no phase crossing at all, none at w = 0.
+    #[test]
+    fn derivative_only_loop_has_no_crossing() {
+        let fe = FastEval::new(&Plant::parse("1/(s+1)").unwrap()).unwrap();
+        let p = pid(0.0, 0.0, 1.0, 0.1, 1.0, 1.0);
+        assert_eq!(fe.critical_multipliers(&p), Vec::<f64>::new());
     }
 }

@@ -473,7 +473,10 @@ mod tests {
         assert!(close(g.eval_jw(1.0), Complex64::new(0.5, -0.5)));
         // (s+3)/(s+1) at s = 1+j: (4+j)/(2+j) = (4+j)(2-j)/5 = (9-2j)/5
         let h = tf(&[1.0, 3.0], &[1.0, 1.0]);
-        assert!(close(h.eval(Complex64::new(1.0, 1.0)), Complex64::new(1.8, -0.4)));
+        assert!(close(
+            h.eval(Complex64::new(1.0, 1.0)),
+            Complex64::new(1.8, -0.4)
+        ));
         // (s+3)/(s+1) + 2/(s+2) = (s^2 + 7s + 8)/((s+1)(s+2))
         let sum = h.add(&tf(&[2.0], &[1.0, 2.0]));
         assert_eq!(sum.num.coeffs(), &[8.0, 7.0, 1.0]);
