@@ -742,18 +742,7 @@ mod tests {
         let p = pid(k, 0.0, 0.0, 0.0, 1.0, 1.0);
         let f = fe.eval(&p, true);
         assert!(f.stable);
-        let root = |target: f64| {
-            let (mut a, mut b) = (0.0f64, 100.0f64);
-            for _ in 0..200 {
-                let m = 0.5 * (a + b);
-                if m + m.atan() < target {
-                    a = m;
-                } else {
-                    b = m;
-                }
-            }
-            0.5 * (a + b)
-        };
+        let root = phase_crossing_of_fopdt;
         let pi = std::f64::consts::PI;
         // the grid ends at w_hi = 30: crossings with (2k+1) pi - pi/2 < 30
         let want: Vec<f64> = (0..5)
@@ -908,6 +897,21 @@ mod tests {
         assert_eq!(fe.grid_len(), 1 + 32 * 4 + 66 + 64);
     }
 
+    /// The frequency where `w + atan(w) = target`: the phase crossings `arg L = -target` of a
+    /// P loop on `e^{-s}/(s+1)` (target an odd multiple of pi), by bisection on [0, 100].
+    fn phase_crossing_of_fopdt(target: f64) -> f64 {
+        let (mut a, mut b) = (0.0f64, 100.0f64);
+        for _ in 0..200 {
+            let m = 0.5 * (a + b);
+            if m + m.atan() < target {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        0.5 * (a + b)
+    }
+
     /// `L = -0.5 exp(-s)/(s+1)` (P gain 0.25 on `-2 exp(-s)/(s+1)`, `L(0) = -0.5 < 0`): the
     /// crossing at w = 0 gives the multiplier 2 (as in the reference analysis,
     /// `phase_crossings`), the others solve `w + atan w = 2 k pi` with `1/|L| = 2 sqrt(1 + w^2)`.
@@ -916,18 +920,7 @@ mod tests {
         let plant = Plant::parse("-2exp(-s)/(s+1)").unwrap();
         let fe = FastEval::new(&plant).unwrap();
         let p = pid(0.25, 0.0, 0.0, 0.0, 1.0, 1.0);
-        let root = |target: f64| {
-            let (mut a, mut b) = (0.0f64, 100.0f64);
-            for _ in 0..200 {
-                let m = 0.5 * (a + b);
-                if m + m.atan() < target {
-                    a = m;
-                } else {
-                    b = m;
-                }
-            }
-            0.5 * (a + b)
-        };
+        let root = phase_crossing_of_fopdt;
         let pi = std::f64::consts::PI;
         let mut want = vec![2.0];
         want.extend(
