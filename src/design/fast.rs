@@ -34,7 +34,10 @@ pub struct LoopFigures {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Needs {
     pub setpoint_ise: bool,
+    /// The local peaks of |S|, refined on the exact response; without them `ms` and `rho` are
+    /// the grid's extremes.
     pub s_peaks: bool,
+    /// The same for |T| and `mt`.
     pub t_peaks: bool,
     pub margins: bool,
 }
@@ -52,6 +55,88 @@ impl Needs {
 
 /// Number of local sensitivity peaks tracked as separate constraints.
 pub const PEAKS: usize = 8;
+
+/// The PID's parallel parameters the gradients are taken over: `kp`, `ki`, `kd`, `tf`.
+pub const RAW: usize = 4;
+
+/// Derivatives of a candidate's [`LoopFigures`] with respect to the parallel parameters
+/// (`kp`, `ki`, `kd`, `tf`), exact for the same grid sums and refined peaks the figures are.
+///
+/// With `u_j = Re(dL/dθ_j / (1 + L))` at a frequency: `d ln|S| = -u_j`, `d ln|T| =
+/// Re(dC/dθ_j / C) - u_j`, and `d|E|^2 = -2 |E|^2 u_j` for `E = G/(jw(1 + L))` (load) and `E =
+/// 1/(jw(1 + L))` (set point, unit weights). A peak's derivative is that of `|S|` or `|T|` at the
+/// peak's frequency (the envelope theorem: the frequency's own shift is of second order).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LoopGradients {
+    pub ise_load: [f64; RAW],
+    /// Zero unless the set-point ISE was asked for (unit set-point weights only).
+    pub ise_setpoint: [f64; RAW],
+    /// Of `s_peaks` and `t_peaks`, slot by slot (zero where the slot is empty).
+    pub s_peaks: [[f64; RAW]; PEAKS],
+    pub t_peaks: [[f64; RAW]; PEAKS],
+}
+
+/// The crossing of the negative real axis by the chord from `a` to `b`: `+1` counter-clockwise
+/// (from `arg = pi` to `arg = -pi`, upper to lower half-plane), `-1` clockwise, `0` none. The
+/// chord and the short arc between neighbours cross together, so the sum over the grid is the
+/// unwrapping of `arg` that `sum arg(b/a)` gives, without an `atan2` per point. The half-planes
+/// follow `atan2`'s signed zero: `im = +0` is the upper one (`arg = pi` on the axis).
+#[inline]
+fn negative_axis_crossing(a: Complex64, b: Complex64) -> i64 {
+    let (ua, ub) = (a.im.is_sign_positive(), b.im.is_sign_positive());
+    if ua == ub {
+        return 0;
+    }
+    // the real axis intercept of the chord (an end on the axis is the intercept itself)
+    let x = if a.im == 0.0 {
+        a.re
+    } else if b.im == 0.0 {
+        b.re
+    } else {
+        (a.re * b.im - b.re * a.im) / (b.im - a.im)
+    };
+    if x < 0.0 {
+        if ua {
+            1
+        } else {
+            -1
+        }
+    } else {
+        0
+    }
+}
+
+/// `|z|` without `hypot`'s overflow care: the loop's values stay far inside the range where
+/// `re^2 + im^2` is finite, and the square root is several times faster.
+#[inline]
+fn abs(z: Complex64) -> f64 {
+    z.norm_sqr().sqrt()
+}
+
+/// `dC(jw)/dθ` for the parallel parameters `θ = (kp, ki, kd, tf)` (unit set-point weights).
+#[inline]
+fn pid_partials(p: &Pid, w: f64) -> [Complex64; RAW] {
+    let s = Complex64::new(0.0, w);
+    let dd = s / (1.0 + s * p.tf);
+    [
+        Complex64::new(1.0, 0.0),
+        Complex64::new(0.0, -1.0 / w),
+        dd,
+        -p.kd * dd * dd,
+    ]
+}
+
+/// `u_j = Re(dL/dθ_j / (1 + L))` given `G/(1 + L)` at `w`.
+#[inline]
+fn sensitivity_slopes(p: &Pid, w: f64, g_over: Complex64) -> [f64; RAW] {
+    let dc = pid_partials(p, w);
+    [
+        g_over.re,
+        g_over.im / w,
+        (g_over * dc[2]).re,
+        (g_over * dc[3]).re,
+    ]
+}
 
 /// The precomputed grid of a plant.
 pub struct FastEval {
@@ -71,7 +156,8 @@ pub struct FastEval {
 struct GridPass {
     /// `1 + L` at the top of the grid
     last: Complex64,
-    /// arg(1 + L) at the first point, and unwrapped at the last
+    /// arg(1 + L) at the first point, and unwrapped at the last (the principal value plus 2 pi
+    /// per net counter-clockwise crossing of the negative real axis between grid points)
     start: f64,
     unwrap: f64,
     /// L jumped between neighbours near -1: the grid's winding count is not trusted
@@ -84,6 +170,9 @@ struct GridPass {
     /// the grid parts of the load and set-point ISE integrals
     ise_d: f64,
     ise_r: f64,
+    /// their derivatives (zero unless asked for)
+    d_ise_d: [f64; RAW],
+    d_ise_r: [f64; RAW],
 }
 
 fn pid_at(p: &Pid, w: f64, b: f64, c: f64) -> Complex64 {
@@ -242,10 +331,38 @@ impl FastEval {
 
     /// Evaluate a PID candidate, computing only what `needs` asks for.
     pub fn eval_with(&self, p: &Pid, needs: &Needs) -> LoopFigures {
+        self.evaluate(p, needs, None)
+    }
+
+    /// Evaluate a PID candidate and the derivatives of its ISE integrals and sensitivity peaks
+    /// with respect to the parallel parameters, in the same pass over the grid. The gradients
+    /// are `None` for an unstable loop and for a set-point ISE with set-point weights (not
+    /// covered); margins (`needs.margins`) are evaluated but have no gradients.
+    pub fn eval_with_gradients(
+        &self,
+        p: &Pid,
+        needs: &Needs,
+    ) -> (LoopFigures, Option<LoopGradients>) {
+        if needs.setpoint_ise && (p.b != 1.0 || p.c != 1.0) {
+            return (self.eval_with(p, needs), None);
+        }
+        let mut d = LoopGradients::default();
+        let f = self.evaluate(p, needs, Some(&mut d));
+        let stable = f.stable;
+        (f, stable.then_some(d))
+    }
+
+    /// [`Self::eval_with`], with the gradients into `grad` when it is given.
+    fn evaluate(
+        &self,
+        p: &Pid,
+        needs: &Needs,
+        mut grad: Option<&mut LoopGradients>,
+    ) -> LoopFigures {
         let mut out = LoopFigures::default();
-        let pass = self.grid_pass(p, needs);
+        let pass = self.grid_pass(p, needs, grad.is_some());
         // the arc at infinity needs |L| < 1 at the top of the grid
-        if pass.last.norm() < 0.5 || (pass.last - 1.0).norm() >= 1.0 {
+        if abs(pass.last) < 0.5 || abs(pass.last - 1.0) >= 1.0 {
             out.stable = false;
             return out;
         }
@@ -264,10 +381,20 @@ impl FastEval {
         } else {
             (1.0 / ((1.0 + l0) * w0)).norm_sqr()
         };
-        let tail_r = self.setpoint_tail(p, needs);
+        let (tail_r, d_tail_r) = self.setpoint_tail(p, needs);
         out.ise_setpoint = (pass.ise_r + er0 * w0 + tail_r) / pi;
+        if let Some(d) = grad.as_deref_mut() {
+            let u0 = sensitivity_slopes(p, w0, self.g[0] / (1.0 + l0));
+            for j in 0..RAW {
+                d.ise_load[j] = (pass.d_ise_d[j] - 2.0 * e0 * w0 * u0[j]) / pi;
+                if needs.setpoint_ise {
+                    d.ise_setpoint[j] =
+                        (pass.d_ise_r[j] - 2.0 * er0 * w0 * u0[j] + d_tail_r[j]) / pi;
+                }
+            }
+        }
         let lw = |w: f64| pid_at(p, w, 1.0, 1.0) * self.plant.freq_response(w);
-        self.peaks(&pass, needs, &lw, &mut out);
+        self.peaks(p, &pass, needs, &lw, &mut out, grad);
         if needs.margins {
             self.margins(p, &lw, &mut out);
         }
@@ -275,63 +402,76 @@ impl FastEval {
     }
 
     /// One pass over the grid: the winding of `1 + L`, `|S|` and `|T|` at every point, and the
-    /// grid parts of the load and set-point ISE integrands (Simpson weights).
-    fn grid_pass(&self, p: &Pid, needs: &Needs) -> GridPass {
+    /// grid parts of the load and set-point ISE integrands (Simpson weights), with their
+    /// derivatives when `grad`.
+    fn grid_pass(&self, p: &Pid, needs: &Needs, grad: bool) -> GridPass {
         let n = self.w.len();
         let mut prev = Complex64::new(0.0, 0.0);
-        let mut unwrap = 0.0;
+        let mut crossings = 0i64;
         let mut start = 0.0;
         let mut min_s = f64::INFINITY;
         let mut max_t = 0.0;
         let (mut ise_d, mut ise_r) = (0.0, 0.0);
+        let (mut d_ise_d, mut d_ise_r) = ([0.0; RAW], [0.0; RAW]);
         let mut suspicious = false;
         let mut sv: Vec<f64> = Vec::with_capacity(n);
         let mut tv: Vec<f64> = Vec::with_capacity(n);
         let mut l_prev = Complex64::new(0.0, 0.0);
+        let weighted = p.b != 1.0 || p.c != 1.0;
         for i in 0..n {
             let w = self.w[i];
             let cy = pid_at(p, w, 1.0, 1.0);
             let l = cy * self.g[i];
             let one_l = 1.0 + l;
+            let (l2, s2) = (l.norm_sqr(), one_l.norm_sqr());
             if i == 0 {
                 start = one_l.arg();
-                unwrap = start;
             } else {
-                unwrap += (one_l / prev).arg();
-                if (l - l_prev).norm() > 0.5 * one_l.norm().min(prev.norm())
-                    && l.norm().max(l_prev.norm()) > 0.5
+                crossings += negative_axis_crossing(prev, one_l);
+                if (l - l_prev).norm_sqr() > 0.25 * s2.min(prev.norm_sqr())
+                    && l2.max(l_prev.norm_sqr()) > 0.25
                 {
                     suspicious = true;
                 }
             }
             prev = one_l;
             l_prev = l;
-            let ms_i = one_l.norm();
+            let ms_i = s2.sqrt();
             sv.push(ms_i);
             if ms_i < min_s {
                 min_s = ms_i;
             }
-            let t = l.norm() / ms_i;
+            let t = (l2 / s2).sqrt();
             tv.push(t);
             if t > max_t {
                 max_t = t;
             }
             let sw = 1.0 / (one_l * w);
             let e_d = self.g[i] * sw;
-            ise_d += self.q[i] * e_d.norm_sqr();
-            if !needs.setpoint_ise {
-            } else if p.b != 1.0 || p.c != 1.0 {
+            let ed2 = self.q[i] * e_d.norm_sqr();
+            ise_d += ed2;
+            let er2 = if !needs.setpoint_ise {
+                0.0
+            } else if weighted {
                 let cr = pid_at(p, w, p.b, p.c);
                 let e_r = (one_l - self.g[i] * cr) * sw;
-                ise_r += self.q[i] * e_r.norm_sqr();
+                self.q[i] * e_r.norm_sqr()
             } else {
-                ise_r += self.q[i] * sw.norm_sqr();
+                self.q[i] * sw.norm_sqr()
+            };
+            ise_r += er2;
+            if grad {
+                let u = sensitivity_slopes(p, w, e_d * w);
+                for j in 0..RAW {
+                    d_ise_d[j] -= 2.0 * ed2 * u[j];
+                    d_ise_r[j] -= 2.0 * er2 * u[j];
+                }
             }
         }
         GridPass {
             last: prev,
             start,
-            unwrap,
+            unwrap: prev.arg() + 2.0 * std::f64::consts::PI * crossings as f64,
             suspicious,
             sv,
             tv,
@@ -339,6 +479,8 @@ impl FastEval {
             max_t,
             ise_d,
             ise_r,
+            d_ise_d,
+            d_ise_r,
         }
     }
 
@@ -371,14 +513,17 @@ impl FastEval {
     /// The set-point ISE beyond the grid: `|E_r|^2 = |1 - G C_r S|^2/w^2`; beyond `w_hi` the
     /// cross term oscillates with the delay and averages out, the rest is
     /// `(1 + |G C_r|^2)/w^2` (exact when delay-free). Simpson on a log grid over three decades.
-    fn setpoint_tail(&self, p: &Pid, needs: &Needs) -> f64 {
+    /// With its derivatives (unit set-point weights; zero otherwise).
+    fn setpoint_tail(&self, p: &Pid, needs: &Needs) -> (f64, [f64; RAW]) {
         let mut tail_r = 1.0 / self.w_hi;
+        let mut d_tail = [0.0; RAW];
+        if !needs.setpoint_ise {
+            return (tail_r, d_tail);
+        }
+        let weighted = p.b != 1.0 || p.c != 1.0;
         let (nt, span) = (24usize, 1000f64);
         let ht = span.ln() / nt as f64;
-        for i in 0..=if needs.setpoint_ise { nt } else { 0 } {
-            if !needs.setpoint_ise {
-                break;
-            }
+        for i in 0..=nt {
             let w = self.w_hi * (ht * i as f64).exp();
             let c = if i == 0 || i == nt {
                 1.0
@@ -389,25 +534,44 @@ impl FastEval {
             };
             let gw = self.plant.freq_response(w);
             let gc = gw * pid_at(p, w, p.b, p.c);
-            let extra = if self.plant.delay == 0.0 {
-                (1.0 - gc / (1.0 + pid_at(p, w, 1.0, 1.0) * gw)).norm_sqr() - 1.0
+            let weight = c * ht / 3.0 * w / (w * w);
+            if self.plant.delay == 0.0 {
+                // |1 - G C_r S|^2 - 1, i.e. |S|^2 - 1 with unit weights
+                let one_l = 1.0 + pid_at(p, w, 1.0, 1.0) * gw;
+                let extra = (1.0 - gc / one_l).norm_sqr() - 1.0;
+                tail_r += weight * extra;
+                if !weighted {
+                    let u = sensitivity_slopes(p, w, gw / one_l);
+                    let s2 = 1.0 / one_l.norm_sqr();
+                    for j in 0..RAW {
+                        d_tail[j] -= weight * 2.0 * s2 * u[j];
+                    }
+                }
             } else {
-                gc.norm_sqr()
-            };
-            tail_r += c * ht / 3.0 * w * extra / (w * w);
+                // |L|^2, d|L|^2 = 2 Re(conj(L) G dC)
+                tail_r += weight * gc.norm_sqr();
+                if !weighted {
+                    let dc = pid_partials(p, w);
+                    for j in 0..RAW {
+                        d_tail[j] += weight * 2.0 * (gc.conj() * gw * dc[j]).re;
+                    }
+                }
+            }
         }
-        tail_r
+        (tail_r, d_tail)
     }
 
     /// Every local peak of |S| and |T| separately, refined on the exact response (the
     /// constraint `Ms <= bound` is the smooth family `|S(j w_k)| <= bound` over the local peaks
-    /// w_k, sorted by frequency); Ms, Mt and rho into `out`.
+    /// w_k, sorted by frequency); Ms, Mt and rho into `out`, the peaks' derivatives into `grad`.
     fn peaks(
         &self,
+        p: &Pid,
         pass: &GridPass,
         needs: &Needs,
         lw: &dyn Fn(f64) -> Complex64,
         out: &mut LoopFigures,
+        grad: Option<&mut LoopGradients>,
     ) {
         let n = self.w.len();
         let (sv, tv) = (&pass.sv, &pass.tv);
@@ -433,30 +597,39 @@ impl FastEval {
             idx.truncate(PEAKS);
             idx
         };
-        let mut s_peaks: Vec<(f64, f64)> = local(sv, true)
+        // (ln w, value, the frequency and plant response the value is taken at)
+        let at = |i: usize, x: f64, refined: bool| {
+            if refined {
+                (x.exp(), self.plant.freq_response(x.exp()))
+            } else {
+                (self.w[i], self.g[i])
+            }
+        };
+        // only the peaks asked for are refined; the others' figures are the grid's extremes
+        let mut s_peaks: Vec<(f64, f64, (f64, Complex64))> = local(sv, true)
             .into_iter()
-            .take(if needs.s_peaks { PEAKS } else { 1 })
+            .take(if needs.s_peaks { PEAKS } else { 0 })
             .map(|i| {
                 let (a, b) = bracket(i);
-                let (x, v) = crate::numeric::brent_min(|x| (1.0 + lw(x.exp())).norm(), a, b, 1e-9);
-                (x, 1.0 / v.min(sv[i]))
+                let (x, v) = crate::numeric::brent_min(|x| abs(1.0 + lw(x.exp())), a, b, 1e-9);
+                (x, 1.0 / v.min(sv[i]), at(i, x, v < sv[i]))
             })
             .collect();
-        let mut t_peaks: Vec<(f64, f64)> = local(tv, false)
+        let mut t_peaks: Vec<(f64, f64, (f64, Complex64))> = local(tv, false)
             .into_iter()
-            .take(if needs.t_peaks { PEAKS } else { 1 })
+            .take(if needs.t_peaks { PEAKS } else { 0 })
             .map(|i| {
                 let (a, b) = bracket(i);
                 let (x, v) = crate::numeric::brent_min(
                     |x| {
                         let l = lw(x.exp());
-                        -(l.norm() / (1.0 + l).norm())
+                        -(abs(l) / abs(1.0 + l))
                     },
                     a,
                     b,
                     1e-9,
                 );
-                (x, (-v).max(tv[i]))
+                (x, (-v).max(tv[i]), at(i, x, -v > tv[i]))
             })
             .collect();
         s_peaks.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal));
@@ -468,6 +641,25 @@ impl FastEval {
         for k in 0..PEAKS {
             out.s_peaks[k] = s_peaks.get(k).map_or(0.0, |p| p.1);
             out.t_peaks[k] = t_peaks.get(k).map_or(0.0, |p| p.1);
+        }
+        let Some(d) = grad else {
+            return;
+        };
+        // d|S| = -|S| u, d|T| = |T| (Re(dC/C) - u)
+        let slopes = |(w, g): (f64, Complex64)| {
+            let cy = pid_at(p, w, 1.0, 1.0);
+            (sensitivity_slopes(p, w, g / (1.0 + cy * g)), cy)
+        };
+        for (k, &(_, v, wg)) in s_peaks.iter().enumerate() {
+            let (u, _) = slopes(wg);
+            d.s_peaks[k] = u.map(|uj| -v * uj);
+        }
+        for (k, &(_, v, wg)) in t_peaks.iter().enumerate() {
+            let (u, cy) = slopes(wg);
+            let dc = pid_partials(p, wg.0);
+            for j in 0..RAW {
+                d.t_peaks[k][j] = v * ((dc[j] / cy).re - u[j]);
+            }
         }
     }
 
@@ -622,6 +814,96 @@ mod tests {
         let fe = FastEval::new(&plant).unwrap();
         let c = Controller::parse("pi:kc=3,ti=1").unwrap();
         assert!(!fe.eval(c.as_pid().unwrap(), false).stable);
+    }
+
+    /// The analytic gradients of the ISE integrals and of every sensitivity peak agree with
+    /// central differences of the figures themselves (relative step 1e-6 on each of kp, ki, kd,
+    /// tf), on stable, unstable, integrating, delay-free (the set-point tail's other branch) and
+    /// lightly damped plants, PI and PID.
+    #[test]
+    fn gradients_agree_with_central_differences() {
+        for (g, spec) in [
+            ("exp(-s)/(s+1)", "pid:kc=0.7925,ti=0.8196,td=0.4359,n=10"),
+            ("exp(-s)/(s+1)", "pi:kc=0.4,ti=1.1"),
+            ("exp(-0.4s)/(s-1)", "pid:kc=2.253,ti=1.473,td=0.1945,n=10"),
+            ("exp(-s)/s", "pid:kc=0.5,ti=8,td=0.3,n=10"),
+            ("1/((s+1)^3)", "pid:kc=2,ti=2,td=0.5,n=8"),
+            ("exp(-0.2s)/(s^2+0.4s+1)", "pid:kc=0.3,ti=0.8,td=0.6,n=10"),
+            (
+                "-3exp(-0.5s)/((2s+1)(s+1))",
+                "pid:kc=-0.5,ti=2.5,td=0.4,n=10",
+            ),
+        ] {
+            let plant = Plant::parse(g).unwrap();
+            let fe = FastEval::new(&plant).unwrap();
+            let p0 = Controller::parse(spec).unwrap().as_pid().unwrap().clone();
+            let needs = Needs {
+                margins: false,
+                ..Needs::all()
+            };
+            let (f0, d) = fe.eval_with_gradients(&p0, &needs);
+            let d = d.expect("stable loop");
+            assert_eq!(f0, fe.eval_with(&p0, &needs), "{g}: same figures");
+            let at = |j: usize, h: f64| {
+                let mut p = p0.clone();
+                let v = [&mut p.kp, &mut p.ki, &mut p.kd, &mut p.tf];
+                *v[j] += h;
+                fe.eval_with(&p, &needs)
+            };
+            let scale = [p0.kp, p0.ki, p0.kd, p0.tf];
+            for j in 0..RAW {
+                if scale[j] == 0.0 && j == 3 {
+                    continue;
+                }
+                let h = 1e-6 * scale[j].abs().max(1e-2);
+                let (fp, fm) = (at(j, h), at(j, -h));
+                let cd = |a: f64, b: f64| (a - b) / (2.0 * h);
+                let mut pairs = vec![
+                    (
+                        "ise_load",
+                        d.ise_load[j],
+                        cd(fp.ise_load, fm.ise_load),
+                        f0.ise_load,
+                    ),
+                    (
+                        "ise_setpoint",
+                        d.ise_setpoint[j],
+                        cd(fp.ise_setpoint, fm.ise_setpoint),
+                        f0.ise_setpoint,
+                    ),
+                ];
+                for k in 0..PEAKS {
+                    for (what, v, dv, vp, vm) in [
+                        (
+                            "s_peak",
+                            f0.s_peaks[k],
+                            d.s_peaks[k][j],
+                            fp.s_peaks[k],
+                            fm.s_peaks[k],
+                        ),
+                        (
+                            "t_peak",
+                            f0.t_peaks[k],
+                            d.t_peaks[k][j],
+                            fp.t_peaks[k],
+                            fm.t_peaks[k],
+                        ),
+                    ] {
+                        if v > 0.0 {
+                            pairs.push((what, dv, cd(vp, vm), 1.0));
+                        }
+                    }
+                }
+                for (what, exact, fd, size) in pairs {
+                    // relative to the figure's own size per unit of the parameter's scale
+                    let tol = 2e-5 * (size / scale[j].abs().max(1e-2)).max(exact.abs());
+                    assert!(
+                        (exact - fd).abs() <= tol,
+                        "{g} {spec} d{what}/dθ{j}: analytic {exact} vs central {fd}"
+                    );
+                }
+            }
+        }
     }
 
     fn pid(kp: f64, ki: f64, kd: f64, tf: f64, b: f64, c: f64) -> Pid {
@@ -871,7 +1153,8 @@ mod tests {
         let smax = ps.iter().copied().fold(0.0, f64::max);
         let tmax = pt.iter().copied().fold(0.0, f64::max);
         assert!((f.ms - smax).abs() < 1e-6 && (f.mt - tmax).abs() < 1e-6);
-        // asking for the largest peak only leaves the others zero
+        // without the peaks, Ms and Mt are the grid's extremes: below the refined peaks, by
+        // the grid's resolution only, and no slot is filled
         let g = fe.eval_with(
             &p,
             &Needs {
@@ -880,10 +1163,19 @@ mod tests {
                 ..Needs::all()
             },
         );
-        assert_eq!(g.ms, f.ms);
-        assert_eq!(g.mt, f.mt);
-        assert_eq!(g.s_peaks.iter().filter(|v| **v != 0.0).count(), 1);
-        assert_eq!(g.t_peaks.iter().filter(|v| **v != 0.0).count(), 1);
+        assert!(
+            g.ms <= f.ms && g.ms > f.ms * (1.0 - 1e-3),
+            "{} vs {}",
+            g.ms,
+            f.ms
+        );
+        assert!(
+            g.mt <= f.mt && g.mt > f.mt * (1.0 - 1e-3),
+            "{} vs {}",
+            g.mt,
+            f.mt
+        );
+        assert!(g.s_peaks.iter().chain(&g.t_peaks).all(|v| *v == 0.0));
         assert_eq!(g.ise_load, f.ise_load);
     }
 

@@ -10,11 +10,11 @@
 //! and overshoot use the time-domain simulation. The answer is then re-evaluated independently:
 //! constraints by the adaptive analysis, the objective by simulation.
 
-use super::fast::{FastEval, LoopFigures, Needs};
+use super::fast::{FastEval, LoopFigures, Needs, RAW};
 use super::outcome::MethodDetails;
 use super::problem::{Criterion, Disturbance, Quantity};
 use super::rules::{tune, Rule, Structure, TuneOptions, TuneOutcome};
-use super::sqp::sqp;
+use super::sqp::{sqp, sqp_with, Oracle, WithGradients};
 use super::verify::Verification;
 use crate::analysis::simulate;
 use crate::analysis::{analyze_plant, StepInput};
@@ -139,8 +139,9 @@ struct Problem<'a> {
 }
 
 impl Problem<'_> {
-    /// Objective and normalised constraint violations; `None` for an unstable loop.
-    fn fg(&self, x: &[f64]) -> Option<(f64, Vec<f64>)> {
+    /// The candidate at `x`: `None` once the budget is spent, outside the parameters' box, or
+    /// with an integral time the grid cannot resolve.
+    fn candidate(&self, x: &[f64]) -> Option<Pid> {
         self.evaluations.set(self.evaluations.get() + 1);
         if self.exhausted.get()
             || self.evaluations.get() > self.spec.budget.max_evaluations
@@ -156,12 +157,17 @@ impl Problem<'_> {
         if self.param.dim() == 5 && (x[3] < 0.0 || x[4] < 0.0 || x[3] > 1.0 || x[4] > 1.0) {
             return None;
         }
-        let p = self.param.pid(x)?;
         // an integral time beyond the grid's lowest frequency would hide the slow tail of the
         // load response from Parseval's integral (the optimiser would exploit it)
         if x.len() > 1 && x[1].exp() * self.fast.w_lo() > 0.1 {
             return None;
         }
+        self.param.pid(x)
+    }
+
+    /// Objective and normalised constraint violations; `None` for an unstable loop.
+    fn fg(&self, x: &[f64]) -> Option<(f64, Vec<f64>)> {
+        let p = self.candidate(x)?;
         let f: LoopFigures = self.fast.eval_with(&p, &self.needs);
         if !f.stable {
             return None;
@@ -174,11 +180,7 @@ impl Problem<'_> {
             .any(|c| c.quantity == Quantity::Overshoot);
         let c = Controller::Pid(p.clone());
         let (j, sp) = if o.criterion == Criterion::Ise {
-            let j = match o.disturbance {
-                Disturbance::Load => f.ise_load,
-                Disturbance::Setpoint => f.ise_setpoint,
-                Disturbance::Both { load_weight } => f.ise_setpoint + load_weight * f.ise_load,
-            };
+            let j = ise_objective(&f, o.disturbance);
             let sp = if needs_sp_sim {
                 simulate(&c, self.g, StepInput::Setpoint, &SimSettings::default()).ok()
             } else {
@@ -192,22 +194,92 @@ impl Problem<'_> {
         if !j.is_finite() {
             return None;
         }
-        // a small safety margin on every bound: the answer is re-checked by the exact analysis
+        let overshoot = sp.as_ref().and_then(|s| s.overshoot);
+        Some((j, self.violations(&f, overshoot, |_, _| {})))
+    }
+
+    /// The objective, the violations and their exact gradients, where the problem allows them:
+    /// an ISE objective, sensitivity-peak constraints only, and a 1-dof structure (the
+    /// [`FastEval::eval_with_gradients`] pass). `None` when it does not ([`Self::fg`] with
+    /// central differences then serves).
+    fn analytic(&self) -> bool {
+        self.spec.objective.criterion == Criterion::Ise
+            && self.param.dim() <= 3
+            && self
+                .spec
+                .constraints
+                .iter()
+                .all(|c| matches!(c.quantity, Quantity::Ms | Quantity::Rho | Quantity::Mt))
+    }
+
+    /// [`Self::fg`] with the gradients (see [`Self::analytic`]); `None` for an unstable loop.
+    fn fg_grad(&self, x: &[f64]) -> Option<WithGradients> {
+        let p = self.candidate(x)?;
+        let (f, d) = self.fast.eval_with_gradients(&p, &self.needs);
+        let d = d?;
+        let o = &self.spec.objective;
+        let j = ise_objective(&f, o.disturbance);
+        if !j.is_finite() {
+            return None;
+        }
+        // d(kp, ki, kd, tf)/dx for x = (ln Kc, ln Ti, ln Td)
+        let mut dtheta = vec![[p.kp, p.ki, p.kd, 0.0]];
+        if x.len() > 1 {
+            dtheta.push([0.0, -p.ki, 0.0, 0.0]);
+        }
+        if x.len() > 2 {
+            dtheta.push([0.0, 0.0, p.kd, p.tf]);
+        }
+        let chain = |raw: &[f64; RAW]| -> Vec<f64> {
+            dtheta
+                .iter()
+                .map(|t| t.iter().zip(raw).map(|(a, b)| a * b).sum())
+                .collect()
+        };
+        let raw_j: [f64; RAW] = std::array::from_fn(|k| match o.disturbance {
+            Disturbance::Load => d.ise_load[k],
+            Disturbance::Setpoint => d.ise_setpoint[k],
+            Disturbance::Both { load_weight } => d.ise_setpoint[k] + load_weight * d.ise_load[k],
+        });
+        let mut gg = Vec::new();
+        let g = self.violations(&f, None, |k, slope| {
+            gg.push(match k {
+                Some(Peak::S(k)) => chain(&d.s_peaks[k]).iter().map(|v| v * slope).collect(),
+                Some(Peak::T(k)) => chain(&d.t_peaks[k]).iter().map(|v| v * slope).collect(),
+                None => vec![0.0; x.len()],
+            })
+        });
+        Some(WithGradients {
+            f: j,
+            g,
+            gf: chain(&raw_j),
+            gg,
+        })
+    }
+
+    /// The normalised violations `g_i <= 0` of the constraints, each tightened by [`SAFETY`];
+    /// for each, `slope(peak, dg/dvalue)` names the sensitivity peak it bounds (`None`: not a
+    /// peak, or an empty peak slot, whose violation is constant).
+    fn violations(
+        &self,
+        f: &LoopFigures,
+        overshoot: Option<f64>,
+        mut slope: impl FnMut(Option<Peak>, f64),
+    ) -> Vec<f64> {
         let mut gvals = Vec::with_capacity(self.spec.constraints.len() + 4);
         for con in &self.spec.constraints {
             match con.quantity {
                 Quantity::Ms | Quantity::Rho | Quantity::Mt => {
-                    let peaks = if con.quantity == Quantity::Mt {
-                        &f.t_peaks
-                    } else {
-                        &f.s_peaks
-                    };
-                    for &pk in peaks.iter() {
-                        let v = match con.quantity {
-                            Quantity::Rho if pk > 0.0 => Some(1.0 / pk),
-                            _ if pk > 0.0 => Some(pk),
-                            _ => None,
+                    let t = con.quantity == Quantity::Mt;
+                    let peaks = if t { &f.t_peaks } else { &f.s_peaks };
+                    for (k, &pk) in peaks.iter().enumerate() {
+                        let (v, dv) = match con.quantity {
+                            Quantity::Rho if pk > 0.0 => (Some(1.0 / pk), -1.0 / (pk * pk)),
+                            _ if pk > 0.0 => (Some(pk), 1.0),
+                            _ => (None, 0.0),
                         };
+                        let peak = v.map(|_| if t { Peak::T(k) } else { Peak::S(k) });
+                        slope(peak, con.violation_slope() * dv);
                         gvals.push(con.violation(v) + SAFETY);
                     }
                 }
@@ -217,13 +289,14 @@ impl Problem<'_> {
                         Quantity::Gml => f.gm_lower,
                         Quantity::Pm => f.pm,
                         Quantity::Dm => f.dm,
-                        _ => sp.as_ref().and_then(|s| s.overshoot),
+                        _ => overshoot,
                     };
+                    slope(None, 0.0);
                     gvals.push(con.violation(v) + SAFETY);
                 }
             }
         }
-        Some((j, gvals))
+        gvals
     }
 
     fn penalty(&self, x: &[f64], mu: f64) -> f64 {
@@ -231,6 +304,22 @@ impl Problem<'_> {
             Some((j, g)) => j + mu * g.iter().map(|v| v.max(0.0)).sum::<f64>(),
             None => 1e30,
         }
+    }
+}
+
+/// A sensitivity peak slot of [`LoopFigures`].
+#[derive(Clone, Copy)]
+enum Peak {
+    S(usize),
+    T(usize),
+}
+
+/// The ISE objective of `disturbance` from the fast figures.
+fn ise_objective(f: &LoopFigures, disturbance: Disturbance) -> f64 {
+    match disturbance {
+        Disturbance::Load => f.ise_load,
+        Disturbance::Setpoint => f.ise_setpoint,
+        Disturbance::Both { load_weight } => f.ise_setpoint + load_weight * f.ise_load,
     }
 }
 
@@ -519,8 +608,14 @@ impl Search {
     }
 
     fn sqp_run(&mut self, prob: &Problem<'_>, x0: &[f64], cap: usize) {
-        let mut fg = |x: &[f64]| prob.fg(x);
-        if let Some(r) = sqp(&mut fg, x0, SQP_STEP, cap) {
+        let r = if prob.analytic() {
+            let mut fgd = |x: &[f64]| prob.fg_grad(x);
+            sqp_with(Oracle::Analytic(&mut fgd), x0, cap)
+        } else {
+            let mut fg = |x: &[f64]| prob.fg(x);
+            sqp(&mut fg, x0, SQP_STEP, cap)
+        };
+        if let Some(r) = r {
             self.any_converged |= r.converged;
             self.iterations += r.iterations;
             self.consider(prob, r.x);
@@ -679,8 +774,9 @@ fn failed(spec: &DesignSpec, t0: Instant, prob: &Problem<'_>, why: &str) -> Desi
 }
 
 /// Issue 15 item 3: the gradients the SQP steps use (central differences with [`SQP_STEP`],
-/// [`super::sqp::fd_gradients`]) agree with a Richardson-extrapolated central difference of the
-/// objective and of every constraint at random points of each kind of problem.
+/// [`super::sqp::fd_gradients`], and the analytic ones of [`Problem::fg_grad`] where the problem
+/// has them) agree with a Richardson-extrapolated central difference of the objective and of
+/// every constraint at random points of each kind of problem.
 #[cfg(test)]
 mod gradient_checks {
     use super::*;
@@ -770,8 +866,15 @@ mod gradient_checks {
             };
             let (gf, gg, _) = fd_gradients(&x, f, &gv, gv.len(), SQP_STEP, &mut evals, &mut call);
             assert_eq!(evals, 2 * x.len(), "two evaluations per variable");
+            // the analytic gradients, where the problem has them, are checked the same way
+            let mut sets = vec![(gf, gg)];
+            if prob.analytic() {
+                let a = prob.fg_grad(&x).expect("defined where fg is");
+                assert_eq!((a.f, &a.g), (f, &gv), "the same values on both paths");
+                sets.push((a.gf, a.gg));
+            }
             let mut this_point = 0;
-            for k in 0..=gv.len() {
+            for (k, (gf, gg)) in (0..=gv.len()).flat_map(|k| sets.iter().map(move |s| (k, s))) {
                 // the SQP's gradient of f (k = 0) or of constraint k - 1, and the reference
                 let sqp: Vec<f64> = if k == 0 {
                     gf.clone()
@@ -832,6 +935,20 @@ mod gradient_checks {
             ise(Disturbance::Load),
             &["ms<=1.6"],
             1,
+            1e-6,
+        );
+        assert!(n >= 16, "{n}");
+    }
+
+    /// The analytic path's set-point ISE (with the delay-free tail) and both peak families.
+    #[test]
+    fn pid_setpoint_and_load_ise_with_ms_and_mt_delay_free() {
+        let n = check(
+            "1/((s+1)^3)",
+            DesignStructure::Pid,
+            ise(Disturbance::Both { load_weight: 2.0 }),
+            &["ms<=1.8", "mt<=1.5"],
+            3,
             1e-6,
         );
         assert!(n >= 16, "{n}");

@@ -248,6 +248,14 @@ impl Constraint {
 
     /// Normalised violation: <= 0 when satisfied. `value = None` means the quantity is absent
     /// (no crossing): satisfied for a lower-bounded margin, and for `gml` (no lower limit).
+    /// `d violation / d value` (where the value is defined).
+    pub fn violation_slope(&self) -> f64 {
+        match self.sense {
+            Sense::Ge => -1.0 / self.bound.abs().max(1e-12),
+            Sense::Le => 1.0 / self.bound.abs().max(1e-3),
+        }
+    }
+
     pub fn violation(&self, value: Option<f64>) -> f64 {
         match (self.sense, value) {
             (_, None) => -1.0,
@@ -443,6 +451,17 @@ mod tests {
         assert!((os.violation(Some(0.1)) - 1.0).abs() < 1e-15);
         let dm = Constraint::parse("dm>=0.2").unwrap();
         assert!((dm.violation(Some(0.1)) - 0.5).abs() < 1e-15);
+        // the slope is the violation's derivative: (v(x + 1) - v(x)) for these affine maps
+        for c in [&ms, &gm, &os, &dm] {
+            let want = c.violation(Some(1.25)) - c.violation(Some(0.25));
+            assert!(
+                (c.violation_slope() - want).abs() < 1e-12,
+                "{:?}",
+                c.quantity
+            );
+        }
+        assert_eq!(ms.violation_slope(), 1.0 / 1.6);
+        assert_eq!(gm.violation_slope(), -0.5);
     }
 
     #[test]

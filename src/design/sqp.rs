@@ -1,18 +1,187 @@
 //! Small dense SQP for smooth constrained problems `min f(x) s.t. g_i(x) <= 0` with a few
-//! variables: central-difference gradients, a damped BFGS Hessian, QP steps solved by Clarabel
-//! inside a trust box, and an L1 merit line search. Points where the functions are undefined (an
-//! unstable loop) return `None` and are rejected by the line search.
+//! variables: analytic gradients where the problem has them ([`Oracle::Analytic`]), central
+//! differences otherwise; a Newton Hessian of the Lagrangian for the first iterations (second
+//! differences of the values, or first differences of analytic gradients), damped BFGS after
+//! them; QP steps solved by Clarabel inside a trust box, and an L1 merit line search. Points
+//! where the functions are undefined (an unstable loop) return `None` and are rejected by the
+//! line search.
 
-use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
-};
+use crate::numeric::qp::{Qp, QpOptions, Sparse};
 
 /// `f` and the constraint values at a point, or `None` where undefined.
 pub type Fg<'a> = dyn FnMut(&[f64]) -> Option<(f64, Vec<f64>)> + 'a;
 
+/// `f`, the constraint values and their gradients at a point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WithGradients {
+    pub f: f64,
+    pub g: Vec<f64>,
+    /// `df/dx`
+    pub gf: Vec<f64>,
+    /// `dg_i/dx`, one row per constraint
+    pub gg: Vec<Vec<f64>>,
+}
+
+/// [`WithGradients`] at a point, or `None` where undefined.
+pub type FgGrad<'a> = dyn FnMut(&[f64]) -> Option<WithGradients> + 'a;
+
+/// How the SQP gets its derivatives.
+pub enum Oracle<'a, 'b> {
+    /// Values only: central differences with this step.
+    Central(&'a mut Fg<'b>, f64),
+    /// Values and exact gradients in one call.
+    Analytic(&'a mut FgGrad<'b>),
+}
+
+/// Step of the first differences of analytic gradients that give the Newton Hessian.
+const GRADIENT_DIFFERENCE_STEP: f64 = 1e-5;
+
+/// The oracle with an evaluation count and, for analytic gradients, the last point's gradients
+/// (the line search's accepted point is evaluated once).
+struct Evaluator<'a, 'b> {
+    oracle: Oracle<'a, 'b>,
+    evals: usize,
+    last: Option<(Vec<f64>, WithGradients)>,
+}
+
+impl Evaluator<'_, '_> {
+    fn value(&mut self, x: &[f64]) -> Option<(f64, Vec<f64>)> {
+        self.evals += 1;
+        match &mut self.oracle {
+            Oracle::Central(fg, _) => fg(x),
+            Oracle::Analytic(fgd) => {
+                let r = fgd(x)?;
+                let v = (r.f, r.g.clone());
+                self.last = Some((x.to_vec(), r));
+                Some(v)
+            }
+        }
+    }
+
+    fn with_gradients(&mut self, x: &[f64]) -> Option<WithGradients> {
+        if let Some((y, r)) = &self.last {
+            if y == x {
+                return Some(r.clone());
+            }
+        }
+        self.value(x)?;
+        self.last.as_ref().map(|(_, r)| r.clone())
+    }
+
+    /// The gradients at `x` (where `f` and `g` are the values) and the diagonal curvature of
+    /// `f` (from the central differences; `None` with analytic gradients).
+    fn gradients(
+        &mut self,
+        x: &[f64],
+        f: f64,
+        g: &[f64],
+    ) -> (Vec<f64>, Vec<Vec<f64>>, Option<Vec<f64>>) {
+        match self.oracle {
+            Oracle::Central(_, h) => {
+                let mut evals = 0;
+                let mut call = |y: &[f64], e: &mut usize| {
+                    *e += 1;
+                    self.value(y)
+                };
+                let (gf, gg, curv) = fd_gradients(x, f, g, g.len(), h, &mut evals, &mut call);
+                (gf, gg, Some(curv))
+            }
+            Oracle::Analytic(_) => match self.with_gradients(x) {
+                Some(r) => (r.gf, r.gg, None),
+                None => (vec![0.0; x.len()], vec![vec![0.0; x.len()]; g.len()], None),
+            },
+        }
+    }
+
+    /// The Hessian of the Lagrangian `f + z'g` at `x`, made positive definite: second
+    /// differences of the values, or first differences of the analytic gradients (`n`
+    /// evaluations), symmetrised.
+    fn lagrangian_hessian(
+        &mut self,
+        x: &[f64],
+        f: f64,
+        g: &[f64],
+        z: &[f64],
+    ) -> Option<Vec<Vec<f64>>> {
+        if matches!(self.oracle, Oracle::Central(..)) {
+            let mut evals = 0;
+            let mut call = |y: &[f64], e: &mut usize| {
+                *e += 1;
+                self.value(y)
+            };
+            return fd_lagrangian_hessian(x, f, g, z, &mut call, &mut evals);
+        }
+        let n = x.len();
+        let lag = |r: &WithGradients| -> Vec<f64> {
+            (0..n)
+                .map(|j| r.gf[j] + z.iter().zip(&r.gg).map(|(zi, gi)| zi * gi[j]).sum::<f64>())
+                .collect()
+        };
+        let l0 = lag(&self.with_gradients(x)?);
+        let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
+        for j in 0..n {
+            let mut y = x.to_vec();
+            y[j] += GRADIENT_DIFFERENCE_STEP;
+            let lj = lag(&self.with_gradients(&y)?);
+            for i in 0..n {
+                h[(i, j)] = (lj[i] - l0[i]) / GRADIENT_DIFFERENCE_STEP;
+            }
+        }
+        Some(positive_definite(&(0.5 * (&h + h.transpose()))))
+    }
+
+    /// The initial Hessian: the diagonal curvature of `f`, kept above `1e-2 |f|`.
+    fn initial_hessian(&mut self, x: &[f64], f: f64, curv: Option<Vec<f64>>) -> Vec<Vec<f64>> {
+        let n = x.len();
+        let curv = curv.unwrap_or_else(|| {
+            let zero = vec![0.0; self.last.as_ref().map_or(0, |(_, r)| r.g.len())];
+            match self.lagrangian_hessian(x, f, &[], &zero) {
+                Some(h) => (0..n).map(|i| h[i][i]).collect(),
+                None => vec![0.0; n],
+            }
+        });
+        let scale = f.abs().max(1e-6);
+        (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| {
+                        if i == j {
+                            curv[i].max(1e-2 * scale)
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+/// `h` with its eigenvalues clipped to at least `1e-6` of the largest magnitude.
+fn positive_definite(h: &nalgebra::DMatrix<f64>) -> Vec<Vec<f64>> {
+    let n = h.nrows();
+    let eig = h.clone().symmetric_eigen();
+    let top = eig
+        .eigenvalues
+        .iter()
+        .map(|v| v.abs())
+        .fold(0.0, f64::max)
+        .max(1e-12);
+    let clipped = eig.eigenvalues.map(|v| v.max(1e-6 * top));
+    let hp = &eig.eigenvectors
+        * nalgebra::DMatrix::from_diagonal(&clipped)
+        * eig.eigenvectors.transpose();
+    (0..n)
+        .map(|i| (0..n).map(|j| hp[(i, j)]).collect())
+        .collect()
+}
+
 /// Iterations that use the finite-difference Hessian of the Lagrangian; BFGS after them.
 const NEWTON_ITERS: usize = 2;
+
+/// A feasible point whose QP step is shorter than this (in every variable) is a KKT point to
+/// the precision of the functions: the model's step is the Newton correction to the optimum.
+const STOP_STEP: f64 = 1e-6;
 
 /// Result of the SQP iterations.
 #[derive(Clone, Debug)]
@@ -65,22 +234,7 @@ fn fd_lagrangian_hessian(
             h[(j, i)] = v;
         }
     }
-    let eig = h.symmetric_eigen();
-    let top = eig
-        .eigenvalues
-        .iter()
-        .map(|v| v.abs())
-        .fold(0.0, f64::max)
-        .max(1e-12);
-    let clipped = eig.eigenvalues.map(|v| v.max(1e-6 * top));
-    let hp = &eig.eigenvectors
-        * nalgebra::DMatrix::from_diagonal(&clipped)
-        * eig.eigenvectors.transpose();
-    Some(
-        (0..n)
-            .map(|i| (0..n).map(|j| hp[(i, j)]).collect())
-            .collect(),
-    )
+    Some(positive_definite(&h))
 }
 
 /// The gradients the SQP steps use: central differences with step `h` of `f` and of the first
@@ -132,49 +286,33 @@ pub fn fd_gradients(
     (gf, gg, curv)
 }
 
-/// Run SQP from `x0` (which must be defined). `h` is the finite-difference step.
+/// Run SQP from `x0` (which must be defined) with central-difference gradients of step `h`.
 pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpResult> {
+    sqp_with(Oracle::Central(fg, h), x0, max_iter)
+}
+
+/// Run SQP from `x0` (which must be defined) with the derivatives of `oracle`.
+pub fn sqp_with(oracle: Oracle<'_, '_>, x0: &[f64], max_iter: usize) -> Option<SqpResult> {
     let n = x0.len();
-    let mut evals = 0usize;
-    let mut call = |x: &[f64], evals: &mut usize| {
-        *evals += 1;
-        fg(x)
+    let mut ev = Evaluator {
+        oracle,
+        evals: 0,
+        last: None,
     };
-    let (mut f, mut g) = call(x0, &mut evals)?;
+    let (mut f, mut g) = ev.value(x0)?;
     let m = g.len();
     let mut x = x0.to_vec();
-    // gradients by central differences (one-sided where a side is undefined)
-    let grads = |x: &[f64],
-                 f: f64,
-                 g: &[f64],
-                 evals: &mut usize,
-                 call: &mut dyn FnMut(&[f64], &mut usize) -> Option<(f64, Vec<f64>)>|
-     -> (Vec<f64>, Vec<Vec<f64>>, Vec<f64>) {
-        fd_gradients(x, f, g, m, h, evals, call)
-    };
-    let (mut gf, mut gg, curv) = grads(&x, f, &g, &mut evals, &mut call);
-    // initial Hessian: the diagonal curvature, kept positive
+    let (mut gf, mut gg, curv) = ev.gradients(&x, f, &g);
+    let mut bm = ev.initial_hessian(&x, f, curv);
     let scale = f.abs().max(1e-6);
-    let mut bm: Vec<Vec<f64>> = (0..n)
-        .map(|i| {
-            (0..n)
-                .map(|j| {
-                    if i == j {
-                        curv[i].max(1e-2 * scale)
-                    } else {
-                        0.0
-                    }
-                })
-                .collect()
-        })
-        .collect();
     let mut nu: f64 = 10.0 * scale;
     let mut delta = 0.5;
     let mut iters = 0;
     let mut stopped = false;
+    let mut qp = None;
     for _ in 0..max_iter {
         iters += 1;
-        let Some(step) = qp_step(&bm, &gf, &gg, &g, delta) else {
+        let Some(step) = qp_step(&mut qp, &bm, &gf, &gg, &g, delta) else {
             return None;
         };
         let Some((d, z)) = step else {
@@ -187,7 +325,7 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
             continue;
         };
         let dn = d.iter().map(|v| v.abs()).fold(0.0, f64::max);
-        if dn < 1e-10 {
+        if dn < STOP_STEP && (dn < 1e-10 || max_viol(&g) <= 1e-10) {
             stopped = true;
             break;
         }
@@ -196,7 +334,7 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
         let phi0 = merit_at(f, &g);
         let dphi = gf.iter().zip(&d).map(|(a, b)| a * b).sum::<f64>()
             - nu * g.iter().map(|v| v.max(0.0)).sum::<f64>();
-        let (accepted, alpha) = accept_step(&mut call, &mut evals, &x, &d, &z, &gg, nu, phi0, dphi);
+        let (accepted, alpha) = accept_step(&mut ev, &x, &d, &z, &gg, nu, phi0, dphi);
         let Some((xn, fnew, gnew)) = accepted else {
             delta *= 0.3;
             if delta < 1e-9 {
@@ -208,10 +346,10 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
         if alpha == 1.0 && dn >= 0.99 * delta {
             delta = (delta * 2.0).min(4.0);
         }
-        let (gfn, ggn, _) = grads(&xn, fnew, &gnew, &mut evals, &mut call);
+        let (gfn, ggn, _) = ev.gradients(&xn, fnew, &gnew);
         // Newton curvature of the Lagrangian where it can be had; damped BFGS otherwise
         let exact = if iters <= NEWTON_ITERS {
-            fd_lagrangian_hessian(&xn, fnew, &gnew, &z, &mut call, &mut evals)
+            ev.lagrangian_hessian(&xn, fnew, &gnew, &z)
         } else {
             None
         };
@@ -246,7 +384,7 @@ pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpRe
         f,
         g,
         iterations: iters,
-        evaluations: evals,
+        evaluations: ev.evals,
         converged: stopped,
     })
 }
@@ -256,11 +394,14 @@ fn merit(nu: f64, f: f64, g: &[f64]) -> f64 {
     f + nu * g.iter().map(|v| v.max(0.0)).sum::<f64>()
 }
 
-/// The QP subproblem `min 1/2 d'Bd + gf'd  s.t. gg d <= -g, |d_j| <= delta` (Clarabel): the
+/// The QP subproblem `min 1/2 d'Bd + gf'd  s.t. gg d <= -g, |d_j| <= delta`, on one
+/// [`Qp`] per SQP run whose data are overwritten at every step (its KKT-verified active-set
+/// shortcut, warm from the last step's active set, answers most steps; Clarabel the rest): the
 /// step and the constraints' multipliers; `Some(None)` when it has no solution (the linearised
 /// constraints are inconsistent inside the box), `None` when the solver cannot be set up.
 #[allow(clippy::type_complexity)]
 fn qp_step(
+    qp: &mut Option<Qp>,
     bm: &[Vec<f64>],
     gf: &[f64],
     gg: &[Vec<f64>],
@@ -268,39 +409,54 @@ fn qp_step(
     delta: f64,
 ) -> Option<Option<(Vec<f64>, Vec<f64>)>> {
     let (n, m) = (gf.len(), g.len());
-    let p_upper: Vec<Vec<f64>> = (0..n)
-        .map(|i| {
-            (0..n)
-                .map(|j| if j >= i { bm[i][j] } else { 0.0 })
-                .collect()
-        })
-        .collect();
-    let pm = CscMatrix::from(&p_upper);
-    let mut rows: Vec<Vec<f64>> = gg.to_vec();
-    let mut b: Vec<f64> = g.iter().map(|v| -v).collect();
-    for j in 0..n {
-        let mut r = vec![0.0; n];
-        r[j] = 1.0;
-        rows.push(r.clone());
-        b.push(delta);
-        r[j] = -1.0;
-        rows.push(r);
-        b.push(delta);
-    }
-    let am = CscMatrix::from(&rows);
-    let cones = [NonnegativeConeT(m + 2 * n)];
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .build()
-        .ok()?;
-    let mut solver = DefaultSolver::new(&pm, gf, &am, &b, &cones, settings).ok()?;
-    solver.solve();
-    Some(match solver.solution.status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => {
-            Some((solver.solution.x.clone(), solver.solution.z[..m].to_vec()))
+    let pm = nalgebra::DMatrix::from_fn(n, n, |i, j| bm[i][j]);
+    let am = nalgebra::DMatrix::from_fn(m + 2 * n, n, |r, j| {
+        if r < m {
+            gg[r][j]
+        } else if (r - m) / 2 == j {
+            if (r - m) % 2 == 0 {
+                1.0
+            } else {
+                -1.0
+            }
+        } else {
+            0.0
         }
-        _ => None,
-    })
+    });
+    let b: Vec<f64> = g
+        .iter()
+        .map(|v| -v)
+        .chain((0..2 * n).map(|_| delta))
+        .collect();
+    match qp.as_mut() {
+        None => {
+            let opts = QpOptions {
+                tol: 1e-8,
+                ..QpOptions::default()
+            };
+            *qp = Some(
+                Qp::new(
+                    Sparse::dense_upper(&pm),
+                    gf.to_vec(),
+                    Sparse::dense(&am),
+                    b,
+                    0,
+                    &opts,
+                )
+                .ok()?,
+            );
+        }
+        Some(q) => {
+            let pv = q.p_pattern().values_from(&pm);
+            let av = q.a_pattern().values_from(&am);
+            q.update_p(&pv).ok()?;
+            q.update_a(&av).ok()?;
+            q.update_q(gf).ok()?;
+            q.update_b(&b).ok()?;
+        }
+    }
+    let sol = qp.as_mut()?.solve();
+    Some((!sol.fallback).then(|| (sol.x, sol.z[..m].to_vec())))
 }
 
 /// A point along the step `d` from `x` that decreases the merit function (Armijo, `1e-4`): the
@@ -309,8 +465,7 @@ fn qp_step(
 /// length.
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 fn accept_step(
-    call: &mut dyn FnMut(&[f64], &mut usize) -> Option<(f64, Vec<f64>)>,
-    evals: &mut usize,
+    ev: &mut Evaluator<'_, '_>,
     x: &[f64],
     d: &[f64],
     z: &[f64],
@@ -323,7 +478,7 @@ fn accept_step(
     let mut alpha = 1.0;
     let mut accepted = None;
     let xfull: Vec<f64> = x.iter().zip(d).map(|(a, b)| a + b).collect();
-    if let Some((ft, gt)) = call(&xfull, evals) {
+    if let Some((ft, gt)) = ev.value(&xfull) {
         if merit(nu, ft, &gt) <= phi0 + 1e-4 * dphi.min(0.0) {
             accepted = Some((xfull, ft, gt));
         } else {
@@ -336,7 +491,7 @@ fn accept_step(
                 if let Some(sol) = aat.lu().solve(&rv) {
                     let corr = am.transpose() * sol;
                     let xs: Vec<f64> = xfull.iter().enumerate().map(|(j, v)| v - corr[j]).collect();
-                    if let Some((fs, gs)) = call(&xs, evals) {
+                    if let Some((fs, gs)) = ev.value(&xs) {
                         if merit(nu, fs, &gs) <= phi0 + 1e-4 * dphi.min(0.0) {
                             accepted = Some((xs, fs, gs));
                         }
@@ -351,7 +506,7 @@ fn accept_step(
         }
         alpha *= 0.5;
         let xt: Vec<f64> = x.iter().zip(d).map(|(a, b)| a + alpha * b).collect();
-        if let Some((ft, gt)) = call(&xt, evals) {
+        if let Some((ft, gt)) = ev.value(&xt) {
             if merit(nu, ft, &gt) <= phi0 + 1e-4 * alpha * dphi.min(0.0) {
                 accepted = Some((xt, ft, gt));
             }
