@@ -111,25 +111,33 @@ pub fn structure(lp: &OpenLoop) -> Result<Structure, AnalysisError> {
     })
 }
 
+/// Whether the grid needs a point between neighbours `a = L(w_a)` and `b = L(w_b)`. In squared
+/// magnitudes (no `hypot`, no `atan2`): the tests are those on `|.|`, `arg` and `ln |.|`.
 fn needs_split(a: Complex64, b: Complex64, floor: f64) -> bool {
-    let (ma, mb) = (a.norm(), b.norm());
-    let m = ma.max(mb);
-    if m < floor {
+    let (ma2, mb2) = (a.norm_sqr(), b.norm_sqr());
+    if ma2.max(mb2) < floor * floor {
         return false;
     }
     // winding accuracy: move little relative to the distance from -1
-    let d = (1.0 + a).norm().min((1.0 + b).norm());
-    if (b - a).norm() > 0.3 * d {
+    let d2 = (1.0 + a).norm_sqr().min((1.0 + b).norm_sqr());
+    if (b - a).norm_sqr() > 0.09 * d2 {
         return true;
     }
-    // phase crossings: turn at most 0.5 rad between points
-    if (b / a).arg().abs() > 0.5 {
+    // phase crossings: turn at most 0.5 rad between points, |arg(b conj a)| > 0.5
+    let c = b * a.conj();
+    let cos_half = 0.5f64.cos();
+    if c.re < 0.0 || c.re * c.re < cos_half * cos_half * c.norm_sqr() {
         return true;
     }
-    // gain crossings near |L| = 1
-    let (la, lb) = (ma.ln(), mb.ln());
-    (la.abs() < 1.0 || lb.abs() < 1.0) && (la - lb).abs() > 0.3
+    // gain crossings near |L| = 1: |ln |a|| < 1 or |ln |b|| < 1, and |ln |a| - ln |b|| > 0.3
+    let near = |m2: f64| m2 > E_M2 && m2 < E_2;
+    (near(ma2) || near(mb2)) && (ma2 > E_06 * mb2 || mb2 > E_06 * ma2)
 }
+
+/// `e^-2`, `e^2`, `e^0.6`: the bounds of [`needs_split`]'s gain test on squared magnitudes.
+const E_M2: f64 = 0.135_335_283_236_612_7;
+const E_2: f64 = 7.389_056_098_930_65;
+const E_06: f64 = 1.822_118_800_390_509;
 
 fn refine(
     lp: &OpenLoop,

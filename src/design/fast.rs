@@ -704,8 +704,10 @@ impl FastEval {
         }
         for i in 1..n {
             let cur = l_at(i);
-            let (g0, g1) = (prev.norm().ln(), cur.norm().ln());
-            if g0 * g1 < 0.0 {
+            let (p2, c2) = (prev.norm_sqr(), cur.norm_sqr());
+            // a gain crossing: ln|L| changes sign (the logarithms only where it does)
+            if (p2 - 1.0) * (c2 - 1.0) < 0.0 {
+                let (g0, g1) = (0.5 * p2.ln(), 0.5 * c2.ln());
                 let x = crate::numeric::find_root(
                     |x| lw(x.exp()).norm().ln(),
                     self.w[i - 1].ln(),
@@ -724,10 +726,7 @@ impl FastEval {
                 }
                 pms.push((180.0 + a, x.exp()));
             }
-            if prev.im * cur.im < 0.0
-                && (prev.re < 0.0 || cur.re < 0.0)
-                && cur.norm().max(prev.norm()) > 1e-2
-            {
+            if prev.im * cur.im < 0.0 && (prev.re < 0.0 || cur.re < 0.0) && c2.max(p2) > 1e-4 {
                 let f = |x: f64| {
                     let l = lw(x.exp());
                     l.im / l.norm()

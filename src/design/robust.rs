@@ -10,6 +10,7 @@
 //! bisection on `beta` (METHODS 16.4): the feedback path, hence the load response and the
 //! robustness, stay untouched.
 
+use super::fast::{FastEval, LoopFigures, Needs};
 use super::imc::{design as imc_design, ImcDesign};
 use super::outcome::{
     ConstraintReport, DesignError, DesignOutcome, DesignStatus, MethodDetails, PidReport,
@@ -19,7 +20,7 @@ use super::spec::{DesignSpec, DesignStructure};
 use super::verify::{objective_by_simulation, objective_lean, quantity_value};
 use crate::analysis::simulate;
 use crate::analysis::{analyze_loop, LoopAnalysis, StepInput};
-use crate::controller::{Controller, PidForm};
+use crate::controller::{Controller, Pid, PidForm};
 use crate::model::{Plant, PlantClass, Poly, Tf};
 use crate::sim::SimSettings;
 use std::time::Instant;
@@ -43,52 +44,150 @@ pub fn default_bounds(g: &Plant) -> (f64, f64) {
 struct Candidate {
     lambda: f64,
     design: ImcDesign,
-    controller: Controller,
-    analysis: LoopAnalysis,
+    /// The order of the truncation.
+    r: usize,
+    /// Built when it is needed (simulation, analysis, the answer): screening needs none, and
+    /// building one writes its SPEC.
+    controller: Option<Controller>,
+    /// The independent analysis; the search screens PI and PID candidates with the fast
+    /// evaluator and analyses only the answer ([`Candidate::analysed`]).
+    analysis: Option<LoopAnalysis>,
+    /// By simulation; only feasible candidates (and the least-violating one at the end) need it,
+    /// so it is `NaN` until [`Candidate::with_objective`].
     objective: f64,
     violation: f64,
 }
 
+impl Candidate {
+    /// The candidate with its analysis (`None` when the analysis fails).
+    fn analysed(mut self, g: &Plant) -> Option<Candidate> {
+        if self.analysis.is_none() {
+            self.analysis = Some(analyze_loop(self.controller(), g).ok()?);
+        }
+        Some(self)
+    }
+
+    /// The truncated controller with the filter `0.1 lambda`.
+    fn controller(&mut self) -> &Controller {
+        let (d, r, tf) = (&self.design, self.r, 0.1 * self.lambda);
+        self.controller
+            .get_or_insert_with(|| truncated_controller(d, r, tf))
+    }
+
+    /// The candidate with its objective simulated (`None` when the simulation fails).
+    fn with_objective(mut self, g: &Plant, spec: &DesignSpec) -> Option<Candidate> {
+        if self.objective.is_nan() {
+            let (j, _) = objective_lean(self.controller(), g, &spec.objective, false, Some(true));
+            self.objective = j?;
+        }
+        Some(self)
+    }
+}
+
+/// The truncated controller of order `r <= 2` with filter `tf` as a parallel PID for the fast
+/// evaluator: `(f0 + f1 s + f2 s^2)/(s (tf s + 1)) = ki/s + kp + kd s/(tf s + 1)` with `ki = f0`,
+/// `kp = f1 - f0 tf`, `kd = f2 - kp tf` (`r = 1`: `kp = f1`, no derivative).
+fn as_parallel_pid(f: &[f64], r: usize, tf: f64) -> Option<Pid> {
+    let mut p = Pid::pi(1.0, 1.0).ok()?;
+    p.ki = f[0];
+    if r == 1 {
+        p.kp = f[1];
+    } else {
+        p.kp = f[1] - f[0] * tf;
+        p.kd = f[2] - p.kp * tf;
+        p.tf = tf;
+    }
+    Some(p)
+}
+
+/// The value of a feedback quantity from the fast evaluator's figures.
+fn fast_value(q: Quantity, f: &LoopFigures) -> Option<f64> {
+    match q {
+        Quantity::Gm => f.gm_upper,
+        Quantity::Gml => f.gm_lower,
+        Quantity::Pm => f.pm,
+        Quantity::Ms => Some(f.ms),
+        Quantity::Mt => Some(f.mt),
+        Quantity::Rho => Some(f.rho),
+        Quantity::Dm => f.dm,
+        Quantity::Overshoot => None,
+    }
+}
+
+/// The candidate of `lambda`: stable, its violation of `cons` (feedback constraints only, no
+/// overshoot), and its objective when it is feasible. PI and PID candidates are screened by
+/// `fast` (the plant's fixed-grid evaluator, when it has one); higher orders by the analysis.
 fn evaluate(
     g: &Plant,
     spec: &DesignSpec,
     cons: &[Constraint],
     r: usize,
     lambda: f64,
+    fast: Option<&FastEval>,
 ) -> Option<Candidate> {
     let design = imc_design(g, lambda, r, None).ok()?;
     if design.f.iter().any(|x| !x.is_finite()) || design.f[0] == 0.0 {
         return None;
     }
-    let controller = truncated_controller(&design, r, 0.1 * lambda);
-    // the cheap stability count first: the full analysis of an unstable loop is not needed
-    let lp = crate::analysis::OpenLoop {
-        tf: controller.feedback_tf().mul(&g.tf),
-        delay: g.delay,
+    let tf = 0.1 * lambda;
+    let screened = match fast {
+        Some(fe) if r <= 2 => {
+            let p = as_parallel_pid(&design.f, r, tf)?;
+            let needs = Needs {
+                setpoint_ise: false,
+                s_peaks: true,
+                t_peaks: cons.iter().any(|c| c.quantity == Quantity::Mt),
+                margins: true,
+            };
+            let f = fe.eval_with(&p, &needs);
+            if !f.stable {
+                return None;
+            }
+            let v = cons
+                .iter()
+                .map(|c| c.violation(fast_value(c.quantity, &f)))
+                .fold(f64::NEG_INFINITY, f64::max);
+            Some(v)
+        }
+        _ => None,
     };
-    if crate::analysis::closed_loop_rhp(&lp).ok()? != Some(0) {
-        return None;
-    }
-    let analysis = analyze_loop(&controller, g).ok()?;
-    if !analysis.closed_loop_stable {
-        return None;
-    }
-    let needs_sp = cons.iter().any(|c| c.quantity == Quantity::Overshoot);
-    let (j, sp) = objective_lean(&controller, g, &spec.objective, needs_sp);
-    let objective = j?;
-    let violation = cons
-        .iter()
-        .filter(|c| c.quantity != Quantity::Overshoot || !needs_sp)
-        .map(|c| c.violation(quantity_value(c.quantity, &analysis, sp.as_ref())))
-        .fold(f64::NEG_INFINITY, f64::max);
-    Some(Candidate {
+    let (violation, analysis, controller) = match screened {
+        Some(v) => (v, None, None),
+        None => {
+            let controller = truncated_controller(&design, r, tf);
+            // the cheap stability count first: the full analysis of an unstable loop is not needed
+            let lp = crate::analysis::OpenLoop {
+                tf: controller.feedback_tf().mul(&g.tf),
+                delay: g.delay,
+            };
+            if crate::analysis::closed_loop_rhp(&lp).ok()? != Some(0) {
+                return None;
+            }
+            let analysis = analyze_loop(&controller, g).ok()?;
+            if !analysis.closed_loop_stable {
+                return None;
+            }
+            let v = cons
+                .iter()
+                .map(|c| c.violation(quantity_value(c.quantity, &analysis, None)))
+                .fold(f64::NEG_INFINITY, f64::max);
+            (v, Some(analysis), Some(controller))
+        }
+    };
+    let c = Candidate {
         lambda,
         design,
+        r,
         controller,
         analysis,
-        objective,
+        objective: f64::NAN,
         violation,
-    })
+    };
+    if violation <= 0.0 {
+        c.with_objective(g, spec)
+    } else {
+        Some(c)
+    }
 }
 
 /// Design by the desired-response method with the lambda search.
@@ -138,13 +237,14 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
             .max(1e-3)
             * 0.1
     };
+    let fast = FastEval::new(g).ok();
     let mut evals = 0usize;
     let mut best: Option<Candidate> = None;
     let mut least: Option<Candidate> = None;
     for i in 0..60 {
         let lambda = scale * 0.1 * (50f64).powf(i as f64 / 59.0);
         evals += 1;
-        let Some(c) = evaluate(g, spec, &feedback_cons, r, lambda) else {
+        let Some(c) = evaluate(g, spec, &feedback_cons, r, lambda, fast.as_ref()) else {
             continue;
         };
         if c.violation <= 0.0 {
@@ -156,6 +256,7 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
         }
     }
     let Some(grid_best) = best else {
+        let least = least.and_then(|c| c.analysed(g)?.with_objective(g, spec));
         let reason = match &least {
             Some(c) => format!("no lambda in [0.1, 5] theta meets the constraints (least violation {:.4} at lambda = {:.4})", c.violation, c.lambda),
             None => "no lambda in [0.1, 5] theta gives a stable loop".to_string(),
@@ -178,7 +279,7 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
     crate::numeric::golden_min(
         |l| {
             evals += 1;
-            match evaluate(g, spec, &feedback_cons, r, l) {
+            match evaluate(g, spec, &feedback_cons, r, l, fast.as_ref()) {
                 Some(c) if c.violation <= 0.0 => {
                     let j = c.objective;
                     if j < best.objective {
@@ -222,8 +323,9 @@ fn tune_prefilter(
     if let Some(os) = cons.iter().find(|c| c.quantity == Quantity::Overshoot) {
         let alpha = best.design.alpha();
         if best.design.nd.len() == 2 && alpha > 0.0 {
+            let base = best.controller().clone();
             let with = |beta: f64| -> Controller {
-                match &best.controller {
+                match &base {
                     Controller::Rational { tf, expr, .. } => Controller::Rational {
                         tf: tf.clone(),
                         expr: expr.clone(),
@@ -253,7 +355,7 @@ fn tune_prefilter(
                     30,
                 );
                 beta = Some(lo);
-                best.controller = with(lo);
+                best.controller = Some(with(lo));
             } else {
                 beta = Some(1.0);
             }
@@ -274,19 +376,23 @@ fn outcome(
     t0: Instant,
     beta: Option<f64>,
 ) -> DesignOutcome {
-    let Some(c) = cand else {
+    let analysed = cand
+        .and_then(|c| c.analysed(g))
+        .and_then(|c| Some((c.analysis.clone()?, c)));
+    let Some((analysis, c)) = analysed else {
         let mut out =
             DesignOutcome::failed(cons, reason.as_deref().unwrap_or("no design"), evals, t0);
         out.status = status;
         return out;
     };
-    let (j, load, sp) = objective_by_simulation(&c.controller, g, &spec.objective);
+    let mut c = c;
+    let (j, load, sp) = objective_by_simulation(c.controller(), g, &spec.objective);
     let mut ok = true;
     let mut worst = None;
     let reports = cons
         .iter()
         .map(|con| {
-            let v = quantity_value(con.quantity, &c.analysis, sp.as_ref());
+            let v = quantity_value(con.quantity, &analysis, sp.as_ref());
             let viol = con.violation(v);
             let satisfied = viol <= 1e-3;
             if !satisfied {
@@ -334,7 +440,7 @@ fn outcome(
         objective: j,
         objective_optimiser: Some(c.objective),
         constraints: reports,
-        analysis: Some(c.analysis),
+        analysis: Some(analysis),
         load,
         setpoint: sp,
         iterations: 0,
@@ -345,6 +451,85 @@ fn outcome(
             alpha: c.design.alpha(),
             prefilter_beta: beta,
         },
-        controller: Some(c.controller),
+        controller: c.controller,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::design::problem::{Criterion, Disturbance, Objective};
+    use num_complex::Complex64;
+
+    /// The parallel PID the search screens with is the truncated controller itself: the same
+    /// frequency response (a second evaluation of `(f0 + f1 s + f2 s^2)/(s (tf s + 1))`).
+    #[test]
+    fn parallel_pid_is_the_truncated_controller() {
+        for (plant, r) in [
+            ("exp(-s)/(s+1)", 1),
+            ("exp(-s)/(s+1)", 2),
+            ("exp(-0.4s)/(s-1)", 2),
+        ] {
+            let g = Plant::parse(plant).unwrap();
+            let d = imc_design(&g, 0.8, r, None).unwrap();
+            let tf = 0.08;
+            let c = truncated_controller(&d, r, tf);
+            let p = as_parallel_pid(&d.f, r, tf).unwrap();
+            for w in [1e-3, 0.1, 1.0, 7.0, 300.0] {
+                let s = Complex64::new(0.0, w);
+                let want = c.feedback_tf().eval(s);
+                let got = p.kp + p.ki / s + p.kd * s / (1.0 + p.tf * s);
+                assert!(
+                    (got - want).norm() <= 1e-12 * want.norm(),
+                    "{plant} r={r} w={w}: {got} vs {want}"
+                );
+            }
+        }
+    }
+
+    /// Screening PI and PID candidates with the fast evaluator gives the violations the
+    /// analysis gives (to 1e-6), unstable candidates included, and so the same design.
+    #[test]
+    fn fast_screening_agrees_with_the_analysis() {
+        let spec = DesignSpec::new(
+            DesignStructure::Pid,
+            Objective {
+                criterion: Criterion::Iae,
+                disturbance: Disturbance::Load,
+            },
+            vec![],
+        );
+        for plant in ["exp(-s)/(s+1)", "exp(-0.4s)/(s-1)", "exp(-s)/s"] {
+            let g = Plant::parse(plant).unwrap();
+            let fe = FastEval::new(&g).unwrap();
+            let (pm, rho) = default_bounds(&g);
+            let cons = [
+                Constraint::parse(&format!("pm>={pm}")).unwrap(),
+                Constraint::parse(&format!("rho>={rho}")).unwrap(),
+                Constraint::parse("gm>=1.5").unwrap(),
+            ];
+            let mut compared = 0;
+            for i in 0..24 {
+                let lambda = g.delay * 0.1 * 50f64.powf(i as f64 / 23.0);
+                for r in [1, 2] {
+                    let a = evaluate(&g, &spec, &cons, r, lambda, None);
+                    let b = evaluate(&g, &spec, &cons, r, lambda, Some(&fe));
+                    assert_eq!(a.is_some(), b.is_some(), "{plant} r={r} lambda={lambda}");
+                    if let (Some(a), Some(b)) = (a, b) {
+                        assert!(
+                            (a.violation - b.violation).abs() < 1e-6,
+                            "{plant} r={r} lambda={lambda}: {} vs {}",
+                            a.violation,
+                            b.violation
+                        );
+                        if a.violation <= 0.0 {
+                            assert_eq!(a.objective, b.objective);
+                        }
+                        compared += 1;
+                    }
+                }
+            }
+            assert!(compared >= 20, "{plant}: {compared}");
+        }
     }
 }

@@ -9,7 +9,7 @@ use crate::analysis::simulate;
 use crate::analysis::{analyze_loop, LoopAnalysis, StepInput};
 use crate::controller::Controller;
 use crate::model::Plant;
-use crate::sim::{SimResult, SimSettings};
+use crate::sim::{simulate_with_verdict, SimResult, SimSettings};
 
 /// Where the error integral of a criterion comes from.
 fn sim_criterion(r: &SimResult, c: Criterion) -> Option<f64> {
@@ -55,23 +55,29 @@ fn objective_of(o: &Objective, load: Option<&SimResult>, sp: Option<&SimResult>)
 }
 
 /// The objective by simulation of only the steps it needs (plus the set-point step when
-/// `setpoint_too`), for the inner loops of a search.
+/// `setpoint_too`), for the inner loops of a search. `stable`: the loop's closed-loop verdict
+/// when the caller has it already (the Nyquist count is not repeated), else `None`.
 pub fn objective_lean(
     c: &Controller,
     g: &Plant,
     o: &Objective,
     setpoint_too: bool,
+    stable: Option<bool>,
 ) -> (Option<f64>, Option<SimResult>) {
     let s = sim_settings(o.criterion);
     let need_load = o.disturbance != Disturbance::Setpoint;
     let need_sp = setpoint_too || o.disturbance != Disturbance::Load;
+    let run = |input: StepInput| match stable {
+        Some(v) => simulate_with_verdict(c, g, input, &s, v).ok(),
+        None => simulate(c, g, input, &s).ok(),
+    };
     let load = if need_load {
-        simulate(c, g, StepInput::Load, &s).ok()
+        run(StepInput::Load)
     } else {
         None
     };
     let sp = if need_sp {
-        simulate(c, g, StepInput::Setpoint, &s).ok()
+        run(StepInput::Setpoint)
     } else {
         None
     };

@@ -455,7 +455,7 @@ impl<'a> StepPlan<'a> {
             slow,
             stretch,
             max_steps,
-            line: DelayLine::with_capacity(max_steps.min(1 << 16) + 2),
+            line: DelayLine::new(nd),
             m: Metrics::default(),
         };
         let mut out = run.integrate();
@@ -712,30 +712,43 @@ impl LoopSystem {
 }
 
 /// The delay line: the controller output `u` and `du/dt` at the samples, left and right limits.
+/// A ring of the last `nd + 2` samples or more (a power of two): a step reads only the samples
+/// `k - nd` and `k + 1 - nd` of a delay of `nd` steps.
 struct DelayLine {
-    u_minus: Vec<f64>,
-    u_plus: Vec<f64>,
-    du_minus: Vec<f64>,
-    du_plus: Vec<f64>,
+    /// `[u_minus, u_plus, du_minus, du_plus]` by sample, modulo the ring's length
+    ring: Vec<[f64; 4]>,
+    pushed: usize,
 }
+
+/// The columns of a [`DelayLine`] sample.
+const U_MINUS: usize = 0;
+const U_PLUS: usize = 1;
+const DU_MINUS: usize = 2;
+const DU_PLUS: usize = 3;
 
 impl DelayLine {
-    fn with_capacity(cap: usize) -> DelayLine {
+    fn new(nd: usize) -> DelayLine {
         DelayLine {
-            u_minus: Vec::with_capacity(cap),
-            u_plus: Vec::with_capacity(cap),
-            du_minus: Vec::with_capacity(cap),
-            du_plus: Vec::with_capacity(cap),
+            ring: vec![[0.0; 4]; (nd + 2).next_power_of_two()],
+            pushed: 0,
         }
     }
-}
 
-/// The value of a delay-line column at sample `i` (zero before the start).
-fn at(v: &[f64], i: isize) -> f64 {
-    if i >= 0 {
-        v[i as usize]
-    } else {
-        0.0
+    fn push(&mut self, sample: [f64; 4]) {
+        let mask = self.ring.len() - 1;
+        self.ring[self.pushed & mask] = sample;
+        self.pushed += 1;
+    }
+
+    /// Column `col` at sample `i` (zero before the start; `i` among the ring's samples).
+    fn at(&self, col: usize, i: isize) -> f64 {
+        if i >= 0 {
+            let i = i as usize;
+            debug_assert!(i < self.pushed && i + self.ring.len() >= self.pushed);
+            self.ring[i & (self.ring.len() - 1)][col]
+        } else {
+            0.0
+        }
     }
 }
 
@@ -930,8 +943,8 @@ impl StepRun<'_> {
             };
         }
         let idx = k as isize - self.nd as isize;
-        let w_plus = at(&self.line.u_plus, idx) + self.d_at(idx, false);
-        let dw_plus = at(&self.line.du_plus, idx);
+        let w_plus = self.line.at(U_PLUS, idx) + self.d_at(idx, false);
+        let dw_plus = self.line.at(DU_PLUS, idx);
         let (y, v, dv) = self.ctrl_out(z, w_plus, dw_plus, self.r_val, nk);
         let (u, du, aw) = match self.ctrl.limits {
             Some((lo, hi)) if v < lo || v > hi => {
@@ -944,8 +957,8 @@ impl StepRun<'_> {
         // t = 0, the delayed jumps of u and d (idx = 0), every noise sample
         let (u_m, du_m) = if k == 0 || idx == 0 || self.s.noise_std > 0.0 {
             let r_prev = if k == 0 { 0.0 } else { self.r_val };
-            let w_minus = at(&self.line.u_minus, idx) + self.d_at(idx, true);
-            let dw_minus = at(&self.line.du_minus, idx);
+            let w_minus = self.line.at(U_MINUS, idx) + self.d_at(idx, true);
+            let dw_minus = self.line.at(DU_MINUS, idx);
             let (_, v_m, dv_m) = self.ctrl_out(z, w_minus, dw_minus, r_prev, n_prev);
             match self.ctrl.limits {
                 Some((lo, hi)) if v_m < lo || v_m > hi => (v_m.clamp(lo, hi), 0.0),
@@ -954,10 +967,12 @@ impl StepRun<'_> {
         } else {
             (u, du)
         };
-        self.line.u_plus.push(u);
-        self.line.du_plus.push(du);
-        self.line.u_minus.push(u_m);
-        self.line.du_minus.push(du_m);
+        let mut pushed = [0.0; 4];
+        pushed[U_MINUS] = u_m;
+        pushed[U_PLUS] = u;
+        pushed[DU_MINUS] = du_m;
+        pushed[DU_PLUS] = du;
+        self.line.push(pushed);
         Sample {
             w_plus,
             dw_plus,
@@ -1045,8 +1060,8 @@ impl StepRun<'_> {
             // propagate one step (and to its midpoint, for Simpson's rule)
             let (coef, v0) = if sys.delayed {
                 let idx1 = k as isize + 1 - self.nd as isize;
-                let p1 = at(&self.line.u_minus, idx1) + self.d_at(idx1, true);
-                let m1 = at(&self.line.du_minus, idx1);
+                let p1 = self.line.at(U_MINUS, idx1) + self.d_at(idx1, true);
+                let m1 = self.line.at(DU_MINUS, idx1);
                 (
                     discretize::hermite(smp.w_plus, smp.dw_plus, p1, m1, dt),
                     [0.0, r_val, nk, smp.aw],
