@@ -331,7 +331,14 @@ impl FastEval {
 
     /// Evaluate a PID candidate, computing only what `needs` asks for.
     pub fn eval_with(&self, p: &Pid, needs: &Needs) -> LoopFigures {
-        self.evaluate(p, needs, None)
+        self.evaluate(p, needs, None, true)
+    }
+
+    /// [`Self::eval_with`] with the sensitivity peaks at the grid's local extremes, unrefined
+    /// (low by the grid's resolution, up to about 1 % on the design grid): for ranking
+    /// starting points.
+    pub fn eval_coarse(&self, p: &Pid, needs: &Needs) -> LoopFigures {
+        self.evaluate(p, needs, None, false)
     }
 
     /// Evaluate a PID candidate and the derivatives of its ISE integrals and sensitivity peaks
@@ -347,17 +354,19 @@ impl FastEval {
             return (self.eval_with(p, needs), None);
         }
         let mut d = LoopGradients::default();
-        let f = self.evaluate(p, needs, Some(&mut d));
+        let f = self.evaluate(p, needs, Some(&mut d), true);
         let stable = f.stable;
         (f, stable.then_some(d))
     }
 
-    /// [`Self::eval_with`], with the gradients into `grad` when it is given.
+    /// [`Self::eval_with`], with the gradients into `grad` when it is given, the peaks refined
+    /// when `refine`.
     fn evaluate(
         &self,
         p: &Pid,
         needs: &Needs,
         mut grad: Option<&mut LoopGradients>,
+        refine: bool,
     ) -> LoopFigures {
         let mut out = LoopFigures::default();
         let pass = self.grid_pass(p, needs, grad.is_some());
@@ -394,7 +403,7 @@ impl FastEval {
             }
         }
         let lw = |w: f64| pid_at(p, w, 1.0, 1.0) * self.plant.freq_response(w);
-        self.peaks(p, &pass, needs, &lw, &mut out, grad);
+        self.peaks(p, &pass, needs, refine.then_some(&lw), &mut out, grad);
         if needs.margins {
             self.margins(p, &lw, &mut out);
         }
@@ -569,7 +578,7 @@ impl FastEval {
         p: &Pid,
         pass: &GridPass,
         needs: &Needs,
-        lw: &dyn Fn(f64) -> Complex64,
+        lw: Option<&dyn Fn(f64) -> Complex64>,
         out: &mut LoopFigures,
         grad: Option<&mut LoopGradients>,
     ) {
@@ -610,8 +619,18 @@ impl FastEval {
             .into_iter()
             .take(if needs.s_peaks { PEAKS } else { 0 })
             .map(|i| {
+                let Some(lw) = lw else {
+                    return (self.w[i].ln(), 1.0 / sv[i], at(i, 0.0, false));
+                };
                 let (a, b) = bracket(i);
-                let (x, v) = crate::numeric::brent_min(|x| abs(1.0 + lw(x.exp())), a, b, 1e-9);
+                let (x, v) = crate::numeric::brent_min_from(
+                    |x| abs(1.0 + lw(x.exp())),
+                    a,
+                    b,
+                    self.w[i].ln(),
+                    sv[i],
+                    1e-9,
+                );
                 (x, 1.0 / v.min(sv[i]), at(i, x, v < sv[i]))
             })
             .collect();
@@ -619,14 +638,19 @@ impl FastEval {
             .into_iter()
             .take(if needs.t_peaks { PEAKS } else { 0 })
             .map(|i| {
+                let Some(lw) = lw else {
+                    return (self.w[i].ln(), tv[i], at(i, 0.0, false));
+                };
                 let (a, b) = bracket(i);
-                let (x, v) = crate::numeric::brent_min(
+                let (x, v) = crate::numeric::brent_min_from(
                     |x| {
                         let l = lw(x.exp());
                         -(abs(l) / abs(1.0 + l))
                     },
                     a,
                     b,
+                    self.w[i].ln(),
+                    -tv[i],
                     1e-9,
                 );
                 (x, (-v).max(tv[i]), at(i, x, -v > tv[i]))
@@ -1176,6 +1200,21 @@ mod tests {
         );
         assert!(g.s_peaks.iter().chain(&g.t_peaks).all(|v| *v == 0.0));
         assert_eq!(g.ise_load, f.ise_load);
+        // the coarse evaluation fills the same slots with the grid's extremes: below the
+        // refined peaks, by the grid's resolution only; the integrals are the same
+        let c = fe.eval_coarse(&p, &Needs::all());
+        for (coarse, fine) in c
+            .s_peaks
+            .iter()
+            .zip(&f.s_peaks)
+            .chain(c.t_peaks.iter().zip(&f.t_peaks))
+        {
+            assert!(
+                *coarse <= *fine && (*coarse > fine * (1.0 - 2e-2) || *fine == 0.0),
+                "{coarse} vs {fine}"
+            );
+        }
+        assert_eq!((c.ise_load, c.ise_setpoint), (f.ise_load, f.ise_setpoint));
     }
 
     /// The grid of `exp(-s)/(s+1)` by hand: w from 1e-4 (1e-4 times the slowest time scale) to

@@ -14,7 +14,7 @@ use super::fast::{FastEval, LoopFigures, Needs, RAW};
 use super::outcome::MethodDetails;
 use super::problem::{Criterion, Disturbance, Quantity};
 use super::rules::{tune, Rule, Structure, TuneOptions, TuneOutcome};
-use super::sqp::{sqp, sqp_with, Oracle, WithGradients};
+use super::sqp::{sqp_with, Oracle, WithGradients};
 use super::verify::Verification;
 use crate::analysis::simulate;
 use crate::analysis::{analyze_plant, StepInput};
@@ -167,8 +167,22 @@ impl Problem<'_> {
 
     /// Objective and normalised constraint violations; `None` for an unstable loop.
     fn fg(&self, x: &[f64]) -> Option<(f64, Vec<f64>)> {
+        self.fg_at(x, true)
+    }
+
+    /// [`Self::fg`] with the sensitivity peaks at the grid's values, unrefined: for ranking the
+    /// starts.
+    fn fg_coarse(&self, x: &[f64]) -> Option<(f64, Vec<f64>)> {
+        self.fg_at(x, false)
+    }
+
+    fn fg_at(&self, x: &[f64], refine: bool) -> Option<(f64, Vec<f64>)> {
         let p = self.candidate(x)?;
-        let f: LoopFigures = self.fast.eval_with(&p, &self.needs);
+        let f: LoopFigures = if refine {
+            self.fast.eval_with(&p, &self.needs)
+        } else {
+            self.fast.eval_coarse(&p, &self.needs)
+        };
         if !f.stable {
             return None;
         }
@@ -299,8 +313,9 @@ impl Problem<'_> {
         gvals
     }
 
-    fn penalty(&self, x: &[f64], mu: f64) -> f64 {
-        match self.fg(x) {
+    /// The exact penalty `f + mu sum max(g_i, 0)`, with the coarse peaks when `!refine`.
+    fn penalty(&self, x: &[f64], mu: f64, refine: bool) -> f64 {
+        match self.fg_at(x, refine) {
             Some((j, g)) => j + mu * g.iter().map(|v| v.max(0.0)).sum::<f64>(),
             None => 1e30,
         }
@@ -332,7 +347,7 @@ impl CostFunction for NmCost<'_, '_> {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, x: &Self::Param) -> Result<f64, argmin::core::Error> {
-        Ok(self.p.penalty(x, self.mu))
+        Ok(self.p.penalty(x, self.mu, true))
     }
 }
 
@@ -498,7 +513,7 @@ fn stabilising_starts(prob: &Problem<'_>) -> Option<(Vec<Vec<f64>>, f64)> {
     let mut bases = seeds(g, &prob.param);
     let mut j_ref = f64::INFINITY;
     for x in &bases {
-        if let Some((j, _)) = prob.fg(x) {
+        if let Some((j, _)) = prob.fg_coarse(x) {
             j_ref = j_ref.min(j);
         }
     }
@@ -506,7 +521,7 @@ fn stabilising_starts(prob: &Problem<'_>) -> Option<(Vec<Vec<f64>>, f64)> {
         // none of the rules stabilises: widen the search around each
         for x in &bases {
             for y in around(x) {
-                if let Some((j, _)) = prob.fg(&y) {
+                if let Some((j, _)) = prob.fg_coarse(&y) {
                     j_ref = j_ref.min(j);
                 }
             }
@@ -528,7 +543,7 @@ fn stabilising_starts(prob: &Problem<'_>) -> Option<(Vec<Vec<f64>>, f64)> {
             for tim in [2.0, 5.0, 20.0] {
                 for tdm in [0.3, 1.0, 3.0] {
                     let x = prob.param.x_of(km * k0, tim * tdom, tdm * tdom);
-                    if let Some((j, _)) = prob.fg(&x) {
+                    if let Some((j, _)) = prob.fg_coarse(&x) {
                         j_ref = j_ref.min(j);
                         bases.push(x);
                         if bases.len() > 40 {
@@ -547,7 +562,7 @@ fn stabilising_starts(prob: &Problem<'_>) -> Option<(Vec<Vec<f64>>, f64)> {
 fn pick_starts(prob: &Problem<'_>, bases: Vec<Vec<f64>>, mu: f64) -> Vec<Vec<f64>> {
     let mut scored: Vec<(f64, Vec<f64>)> = Vec::new();
     for x in bases {
-        let v = prob.penalty(&x, mu);
+        let v = prob.penalty(&x, mu, false);
         if v < 1e29 {
             scored.push((v, x));
         }
@@ -556,7 +571,7 @@ fn pick_starts(prob: &Problem<'_>, bases: Vec<Vec<f64>>, mu: f64) -> Vec<Vec<f64
     // refine around the best base
     if let Some((_, x)) = scored.first().cloned() {
         for y in around(&x).into_iter().skip(1) {
-            let v = prob.penalty(&y, mu);
+            let v = prob.penalty(&y, mu, false);
             if v < 1e29 {
                 scored.push((v, y));
             }
@@ -607,13 +622,14 @@ impl Search {
         }
     }
 
-    fn sqp_run(&mut self, prob: &Problem<'_>, x0: &[f64], cap: usize) {
+    /// SQP from `x0`; with `join`, the run stops where it joins that optimum's basin.
+    fn sqp_run(&mut self, prob: &Problem<'_>, x0: &[f64], cap: usize, join: Option<&[f64]>) {
         let r = if prob.analytic() {
             let mut fgd = |x: &[f64]| prob.fg_grad(x);
-            sqp_with(Oracle::Analytic(&mut fgd), x0, cap)
+            sqp_with(Oracle::Analytic(&mut fgd), x0, cap, join)
         } else {
             let mut fg = |x: &[f64]| prob.fg(x);
-            sqp(&mut fg, x0, SQP_STEP, cap)
+            sqp_with(Oracle::Central(&mut fg, SQP_STEP), x0, cap, join)
         };
         if let Some(r) = r {
             self.any_converged |= r.converged;
@@ -632,7 +648,13 @@ impl Search {
             } else {
                 (max / 4).max(6).min(max)
             };
-            self.sqp_run(prob, x0, cap);
+            // a later start stops where it joins the feasible optimum found so far
+            let join = self
+                .best
+                .as_ref()
+                .filter(|b| b.0 <= 1e-9)
+                .map(|b| b.2.clone());
+            self.sqp_run(prob, x0, cap, join.as_deref());
         }
     }
 
@@ -650,7 +672,7 @@ impl Search {
             x[0] -= 0.1;
             if let Some((_, gv)) = prob.fg(&x) {
                 if gv.iter().copied().fold(f64::NEG_INFINITY, f64::max) <= 0.0 {
-                    self.sqp_run(prob, &x, prob.spec.max_iterations);
+                    self.sqp_run(prob, &x, prob.spec.max_iterations, None);
                     self.consider(prob, x.clone());
                     break;
                 }

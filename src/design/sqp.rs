@@ -176,8 +176,11 @@ fn positive_definite(h: &nalgebra::DMatrix<f64>) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// Iterations that use the finite-difference Hessian of the Lagrangian; BFGS after them.
-const NEWTON_ITERS: usize = 2;
+/// Iterations that use the finite-difference Hessian of the Lagrangian, BFGS after them: two
+/// with central differences; one with analytic gradients, whose exact first step is worth
+/// less than the three evaluations of a second Hessian (measured on the design benchmark).
+const NEWTON_ITERS_CENTRAL: usize = 2;
+const NEWTON_ITERS_ANALYTIC: usize = 1;
 
 /// A feasible point whose QP step is shorter than this (in every variable) is a KKT point to
 /// the precision of the functions: the model's step is the Newton correction to the optimum.
@@ -288,11 +291,23 @@ pub fn fd_gradients(
 
 /// Run SQP from `x0` (which must be defined) with central-difference gradients of step `h`.
 pub fn sqp(fg: &mut Fg<'_>, x0: &[f64], h: f64, max_iter: usize) -> Option<SqpResult> {
-    sqp_with(Oracle::Central(fg, h), x0, max_iter)
+    sqp_with(Oracle::Central(fg, h), x0, max_iter, None)
 }
 
-/// Run SQP from `x0` (which must be defined) with the derivatives of `oracle`.
-pub fn sqp_with(oracle: Oracle<'_, '_>, x0: &[f64], max_iter: usize) -> Option<SqpResult> {
+/// An iterate within this distance (max norm) of the `join` point of [`sqp_with`] has joined
+/// its basin.
+const JOIN_DISTANCE: f64 = 1e-2;
+
+/// Run SQP from `x0` (which must be defined) with the derivatives of `oracle`. With `join` (an
+/// optimum already found from another start), the run stops, unconverged, as soon as an
+/// iterate comes within [`JOIN_DISTANCE`] of it: a second start that runs into the same basin
+/// has nothing more to find.
+pub fn sqp_with(
+    oracle: Oracle<'_, '_>,
+    x0: &[f64],
+    max_iter: usize,
+    join: Option<&[f64]>,
+) -> Option<SqpResult> {
     let n = x0.len();
     let mut ev = Evaluator {
         oracle,
@@ -343,12 +358,25 @@ pub fn sqp_with(oracle: Oracle<'_, '_>, x0: &[f64], max_iter: usize) -> Option<S
             }
             continue;
         };
+        let joined = join.is_some_and(|y| {
+            y.iter()
+                .zip(&xn)
+                .all(|(a, b)| (a - b).abs() <= JOIN_DISTANCE)
+        });
+        if joined {
+            (x, f, g) = (xn, fnew, gnew);
+            break;
+        }
         if alpha == 1.0 && dn >= 0.99 * delta {
             delta = (delta * 2.0).min(4.0);
         }
         let (gfn, ggn, _) = ev.gradients(&xn, fnew, &gnew);
         // Newton curvature of the Lagrangian where it can be had; damped BFGS otherwise
-        let exact = if iters <= NEWTON_ITERS {
+        let newton = match ev.oracle {
+            Oracle::Central(..) => NEWTON_ITERS_CENTRAL,
+            Oracle::Analytic(_) => NEWTON_ITERS_ANALYTIC,
+        };
+        let exact = if iters <= newton {
             ev.lagrangian_hessian(&xn, fnew, &gnew, &z)
         } else {
             None
@@ -548,6 +576,58 @@ mod tests {
 
     /// Hock-Schittkowski problem 35 (a QP): min 9 - 8x1 - 6x2 - 4x3 + 2x1^2 + 2x2^2 + x3^2 + 2x1x2
     /// + 2x1x3 s.t. x1 + x2 + 2x3 <= 3, x >= 0: optimum 1/9 at (4/3, 7/9, 4/9).
+    fn hs35_values(x: &[f64]) -> (f64, Vec<f64>) {
+        let f = 9.0 - 8.0 * x[0] - 6.0 * x[1] - 4.0 * x[2]
+            + 2.0 * x[0] * x[0]
+            + 2.0 * x[1] * x[1]
+            + x[2] * x[2]
+            + 2.0 * x[0] * x[1]
+            + 2.0 * x[0] * x[2];
+        (f, vec![x[0] + x[1] + 2.0 * x[2] - 3.0, -x[0], -x[1], -x[2]])
+    }
+
+    /// Hock-Schittkowski 35 with exact gradients (the analytic oracle): the same optimum 1/9 at
+    /// (4/3, 7/9, 4/9); and a run given that optimum as `join` stops, unconverged, within
+    /// `JOIN_DISTANCE` of it, an iteration earlier.
+    #[test]
+    fn hs35_analytic_and_join() {
+        let mut fgd = |x: &[f64]| {
+            let (f, g) = hs35_values(x);
+            Some(WithGradients {
+                f,
+                g,
+                gf: vec![
+                    -8.0 + 4.0 * x[0] + 2.0 * x[1] + 2.0 * x[2],
+                    -6.0 + 4.0 * x[1] + 2.0 * x[0],
+                    -4.0 + 2.0 * x[2] + 2.0 * x[0],
+                ],
+                gg: vec![
+                    vec![1.0, 1.0, 2.0],
+                    vec![-1.0, 0.0, 0.0],
+                    vec![0.0, -1.0, 0.0],
+                    vec![0.0, 0.0, -1.0],
+                ],
+            })
+        };
+        let r = sqp_with(Oracle::Analytic(&mut fgd), &[0.5, 0.5, 0.5], 50, None).unwrap();
+        assert!(r.converged && (r.f - 1.0 / 9.0).abs() < 1e-10, "{r:?}");
+        let opt = [4.0 / 3.0, 7.0 / 9.0, 4.0 / 9.0];
+        assert!(
+            r.x.iter().zip(&opt).all(|(a, b)| (a - b).abs() < 1e-7),
+            "{r:?}"
+        );
+        let j = sqp_with(Oracle::Analytic(&mut fgd), &[0.5, 0.5, 0.5], 50, Some(&opt)).unwrap();
+        assert!(
+            !j.converged && j.iterations < r.iterations,
+            "{j:?} vs {r:?}"
+        );
+        assert!(j
+            .x
+            .iter()
+            .zip(&opt)
+            .all(|(a, b)| (a - b).abs() <= JOIN_DISTANCE));
+    }
+
     #[test]
     fn hs35() {
         let mut fg = |x: &[f64]| {

@@ -6,11 +6,29 @@
 
 /// Brent's minimiser (golden section with parabolic steps) on `[a, b]`; superlinear on smooth
 /// minima, so a peak is refined to `tol` (relative, in the variable) in about ten evaluations.
-pub fn brent_min<F: FnMut(f64) -> f64>(mut f: F, mut a: f64, mut b: f64, tol: f64) -> (f64, f64) {
-    const CG: f64 = 0.381_966_011_250_105;
-    let mut x = a + CG * (b - a);
+pub fn brent_min<F: FnMut(f64) -> f64>(mut f: F, a: f64, b: f64, tol: f64) -> (f64, f64) {
+    let x = a + CG * (b - a);
+    let fx = f(x);
+    brent_min_from(f, a, b, x, fx, tol)
+}
+
+/// The golden-section fraction `(3 - sqrt 5)/2`.
+const CG: f64 = 0.381_966_011_250_105;
+
+/// [`brent_min`] started from a known point `x0` inside `[a, b]` with its value `f0` (e.g. the
+/// best point of a grid, which the bracket surrounds): one evaluation fewer, and the first
+/// parabolic steps start where the minimum is.
+pub fn brent_min_from<F: FnMut(f64) -> f64>(
+    mut f: F,
+    mut a: f64,
+    mut b: f64,
+    x0: f64,
+    f0: f64,
+    tol: f64,
+) -> (f64, f64) {
+    let mut x = x0;
     let (mut w, mut v) = (x, x);
-    let mut fx = f(x);
+    let mut fx = f0;
     let (mut fw, mut fv) = (fx, fx);
     let (mut d, mut e): (f64, f64) = (0.0, 0.0);
     for _ in 0..60 {
@@ -119,6 +137,44 @@ pub fn golden_min<F: FnMut(f64) -> f64>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Started at a known point, Brent's method finds the same minimum as from the golden
+    /// point (the vertex of a parabola plus a quartic, x = 1.3) in fewer evaluations.
+    #[test]
+    fn brent_from_a_known_point() {
+        let f = |x: f64| (x - 1.3).powi(2) + 0.1 * (x - 1.3).powi(4) + 2.0;
+        let mut n0 = 0;
+        let (x0, v0) = brent_min(
+            |x| {
+                n0 += 1;
+                f(x)
+            },
+            0.0,
+            2.0,
+            1e-10,
+        );
+        let mut n1 = 0;
+        let (x1, v1) = brent_min_from(
+            |x| {
+                n1 += 1;
+                f(x)
+            },
+            0.0,
+            2.0,
+            1.25,
+            f(1.25),
+            1e-10,
+        );
+        assert!(
+            (x0 - 1.3).abs() < 1e-7 && (x1 - 1.3).abs() < 1e-7,
+            "{x0} {x1}"
+        );
+        assert!((v0 - 2.0).abs() < 1e-15 && (v1 - 2.0).abs() < 1e-15);
+        assert!(
+            n1 < n0,
+            "{n1} evaluations from the known point, {n0} from the golden one"
+        );
+    }
 
     #[test]
     fn both_find_a_smooth_minimum() {

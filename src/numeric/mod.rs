@@ -4,7 +4,7 @@
 pub mod minimise;
 pub mod root;
 
-pub use minimise::{brent_min, golden_min};
+pub use minimise::{brent_min, brent_min_from, golden_min};
 pub use root::{bisect_boundary, find_root};
 pub mod dare;
 pub mod qp;
