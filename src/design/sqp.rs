@@ -629,16 +629,9 @@ mod tests {
     }
 
     #[test]
+    /// Hock-Schittkowski 35 with central differences: the optimum 1/9 at (4/3, 7/9, 4/9).
     fn hs35() {
-        let mut fg = |x: &[f64]| {
-            let f = 9.0 - 8.0 * x[0] - 6.0 * x[1] - 4.0 * x[2]
-                + 2.0 * x[0] * x[0]
-                + 2.0 * x[1] * x[1]
-                + x[2] * x[2]
-                + 2.0 * x[0] * x[1]
-                + 2.0 * x[0] * x[2];
-            Some((f, vec![x[0] + x[1] + 2.0 * x[2] - 3.0, -x[0], -x[1], -x[2]]))
-        };
+        let mut fg = |x: &[f64]| Some(hs35_values(x));
         let r = sqp(&mut fg, &[0.5, 0.5, 0.5], 1e-6, 50).unwrap();
         assert!((r.f - 1.0 / 9.0).abs() < 1e-8, "{r:?}");
         assert!(
