@@ -3,7 +3,7 @@
 //! conditions and the filter `T_f = 0.1 lambda`; the closed-loop time constant `lambda` is chosen
 //! to minimise a load error integral (IAE by default) subject to closed-loop stability, the
 //! phase margin over all crossovers and the robustness index (defaults by plant class: stable
-//! 45 deg / 0.5, integrating 30 deg / 0.4, unstable 15 deg / 0.25). A global grid of 60 values of
+//! 45 deg / 0.5, integrating 30 deg / 0.4, unstable 15 deg / 0.25). A global grid of 30 values of
 //! `lambda/theta` in [0.1, 5] comes first (the objective is not unimodal across stability
 //! boundaries), then a golden-section refinement that keeps feasibility. With an `overshoot<=`
 //! constraint the set-point prefilter `F_r = (beta alpha s + 1)/(alpha s + 1)` is tuned by
@@ -31,6 +31,12 @@ pub fn truncated_controller(d: &ImcDesign, r: usize, tf: f64) -> Controller {
     let den = Poly::s().mul(&Poly::new(vec![1.0, tf]).powi(r.saturating_sub(1) as u32));
     Controller::rational(Tf { num, den })
 }
+
+/// Points of the global grid of `lambda/theta` over [0.1, 5], log-spaced.
+const GRID: usize = 30;
+/// Golden-section steps of the refinement: the bracket of two grid steps shrinks to about 1e-4
+/// of lambda.
+const GOLDEN_STEPS: usize = 18;
 
 /// Default `(PM_min deg, rho_min)` by plant class (METHODS 16.1).
 pub fn default_bounds(g: &Plant) -> (f64, f64) {
@@ -241,8 +247,8 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
     let mut evals = 0usize;
     let mut best: Option<Candidate> = None;
     let mut least: Option<Candidate> = None;
-    for i in 0..60 {
-        let lambda = scale * 0.1 * (50f64).powf(i as f64 / 59.0);
+    for i in 0..GRID {
+        let lambda = scale * 0.1 * (50f64).powf(i as f64 / (GRID - 1) as f64);
         evals += 1;
         let Some(c) = evaluate(g, spec, &feedback_cons, r, lambda, fast.as_ref()) else {
             continue;
@@ -273,8 +279,10 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
             None,
         ));
     };
-    // refine: golden section on [0.93, 1.07] lambda*, keeping feasibility
+    // refine: golden section over the grid step on either side of lambda*, keeping feasibility
     let l0 = grid_best.lambda;
+    // the ratio of neighbouring grid points
+    let grid_ratio = 50f64.powf(1.0 / (GRID - 1) as f64);
     let mut best = grid_best;
     crate::numeric::golden_min(
         |l| {
@@ -290,9 +298,9 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
                 _ => f64::INFINITY,
             }
         },
-        0.93 * l0,
-        1.07 * l0,
-        14,
+        l0 / grid_ratio,
+        l0 * grid_ratio,
+        GOLDEN_STEPS,
     );
     // set-point adjustment by the prefilter
     let beta = tune_prefilter(g, &cons, &mut best, &mut evals);
