@@ -176,11 +176,10 @@ fn positive_definite(h: &nalgebra::DMatrix<f64>) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// Iterations that use the finite-difference Hessian of the Lagrangian, BFGS after them: two
-/// with central differences; one with analytic gradients, whose exact first step is worth
-/// less than the three evaluations of a second Hessian (measured on the design benchmark).
-const NEWTON_ITERS_CENTRAL: usize = 2;
-const NEWTON_ITERS_ANALYTIC: usize = 1;
+/// Iterations that use the finite-difference Hessian of the Lagrangian; BFGS after them. (One
+/// with analytic gradients would save three evaluations a run, but leads the AMIGO plant
+/// `exp(-s)/(1 + 0.02 s)` into a worse local optimum, ISE 1.4365 against 1.3118.)
+const NEWTON_ITERS: usize = 2;
 
 /// A feasible point whose QP step is shorter than this (in every variable) is a KKT point to
 /// the precision of the functions: the model's step is the Newton correction to the optimum.
@@ -372,11 +371,7 @@ pub fn sqp_with(
         }
         let (gfn, ggn, _) = ev.gradients(&xn, fnew, &gnew);
         // Newton curvature of the Lagrangian where it can be had; damped BFGS otherwise
-        let newton = match ev.oracle {
-            Oracle::Central(..) => NEWTON_ITERS_CENTRAL,
-            Oracle::Analytic(_) => NEWTON_ITERS_ANALYTIC,
-        };
-        let exact = if iters <= newton {
+        let exact = if iters <= NEWTON_ITERS {
             ev.lagrangian_hessian(&xn, fnew, &gnew, &z)
         } else {
             None
