@@ -724,3 +724,592 @@ fn upper_end(f: &dyn Fn(f64) -> f64, level: f64, w_last: f64) -> Option<f64> {
     }
     None
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::plant::is_rhp;
+    use crate::model::Plant;
+
+    fn open(expr: &str) -> OpenLoop {
+        let g = Plant::parse(expr).unwrap();
+        OpenLoop {
+            tf: g.tf,
+            delay: g.delay,
+        }
+    }
+
+    /// A factored loop built from its roots (complex roots need not come in conjugate pairs).
+    fn factored(k: f64, zeros: &[(f64, f64)], poles: &[(f64, f64)], delay: f64) -> Factored {
+        Factored {
+            ln_k: k.abs().ln(),
+            arg_k: if k < 0.0 { PI } else { 0.0 },
+            zeros: zeros.to_vec(),
+            poles: poles.to_vec(),
+            delay,
+        }
+    }
+
+    /// The same loop by complex arithmetic: `k prod(jw - z) / prod(jw - p) exp(-j w theta)`.
+    fn direct(f: &Factored, w: f64) -> Complex64 {
+        let s = Complex64::new(0.0, w);
+        let mut v = Complex64::from_polar(f.ln_k.exp(), f.arg_k - w * f.delay);
+        for &(a, b) in &f.zeros {
+            v *= s - Complex64::new(a, b);
+        }
+        for &(a, b) in &f.poles {
+            v /= s - Complex64::new(a, b);
+        }
+        v
+    }
+
+    /// A sign change of `f` on `[a, b]`, by 100 bisections.
+    fn bisect(f: &dyn Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
+        let pa = f(a) > 0.0;
+        for _ in 0..100 {
+            let m = 0.5 * (a + b);
+            if (f(m) > 0.0) == pa {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        0.5 * (a + b)
+    }
+
+    /// Brute force: the gain crossovers (sign changes of ln|L|) and the phase crossings (sign
+    /// changes of Im L where Re L < 0) between `n` log-spaced points of `[lo, hi]`, bisected.
+    fn brute(lp: &OpenLoop, lo: f64, hi: f64, n: usize) -> (Vec<f64>, Vec<f64>) {
+        let gm = |w: f64| lp.eval(w).norm().ln();
+        let im = |w: f64| lp.eval(w).im;
+        let (mut gain, mut phase) = (Vec::new(), Vec::new());
+        let (mut a, mut ga, mut ia) = (lo, gm(lo), im(lo));
+        for i in 1..=n {
+            let b = lo * (hi / lo).powf(i as f64 / n as f64);
+            let (gb, ib) = (gm(b), im(b));
+            if (ga > 0.0) != (gb > 0.0) {
+                gain.push(bisect(&gm, a, b));
+            }
+            if (ia > 0.0) != (ib > 0.0) {
+                let w = bisect(&im, a, b);
+                if lp.eval(w).re < 0.0 {
+                    phase.push(w);
+                }
+            }
+            (a, ga, ia) = (b, gb, ib);
+        }
+        (gain, phase)
+    }
+
+    fn assert_close(got: &[f64], want: &[f64], rel: f64, what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}: {got:?} vs {want:?}");
+        for (g, w) in got.iter().zip(want) {
+            assert!(
+                (g - w).abs() <= rel * w.abs(),
+                "{what}: {got:?} vs {want:?}"
+            );
+        }
+    }
+
+    /// The phase-crossing frequencies at w > 0 of `cr`, after checking that each listed value is
+    /// `L(jw)` of the loop (complex arithmetic on the polynomials).
+    fn phase_freqs(lp: &OpenLoop, cr: &Crossings) -> Vec<f64> {
+        for (w, l) in cr.phase.iter().chain(&cr.gain) {
+            let want = if *w == 0.0 {
+                Complex64::new(lp.tf.dc_value().unwrap(), 0.0)
+            } else {
+                lp.eval(*w)
+            };
+            assert!(
+                (l - want).norm() <= 1e-9 * want.norm(),
+                "L({w}) = {l} vs {want}"
+            );
+        }
+        cr.phase.iter().map(|x| x.0).filter(|w| *w > 0.0).collect()
+    }
+
+    /// Brute-force scan (sign changes of ln|L| and Im L on 2e5 log points over 1e-4..1e4 rad/s,
+    /// bisected) and closed forms: 4/(s+1)^3 crosses -180 deg at w = sqrt 3 with |L| = 1/2 and
+    /// |L| = 1 at w = sqrt(4^(2/3) - 1); 0.5 (s+1)^2/(s^3 (0.1s+1)^2) crosses -180 deg where
+    /// atan w - atan(w/10) = 45 deg, w = (9 -+ sqrt 41)/2; 1.5 (s-1)/(s+2) has L(0) = -0.75 and
+    /// |L| = 1 at w = sqrt 1.4; the notch loop has three gain crossovers and two phase crossings
+    /// within 5% of its lightly damped roots.
+    #[test]
+    fn rational_crossings_match_a_brute_force_scan() {
+        let cases: [(&str, Option<(Vec<f64>, Vec<f64>)>); 4] = [
+            (
+                "4/(s+1)^3",
+                Some((vec![(4f64.powf(2.0 / 3.0) - 1.0).sqrt()], vec![3f64.sqrt()])),
+            ),
+            (
+                "0.5*(s+1)^2/(s^3*(0.1*s+1)^2)",
+                Some((
+                    vec![],
+                    vec![(9.0 - 41f64.sqrt()) / 2.0, (9.0 + 41f64.sqrt()) / 2.0],
+                )),
+            ),
+            ("1.5*(s-1)/(s+2)", Some((vec![1.4f64.sqrt()], vec![]))),
+            ("5*(s^2+0.02*s+4.41)/((s^2+0.02*s+4)*(s+1))", None),
+        ];
+        for (expr, closed) in cases {
+            let lp = open(expr);
+            let cr = crossings(&lp);
+            let (gain, phase) = brute(&lp, 1e-4, 1e4, 200_000);
+            let got_gain: Vec<f64> = cr.gain.iter().map(|x| x.0).collect();
+            let got_phase = phase_freqs(&lp, &cr);
+            assert_close(&got_gain, &gain, 1e-9, expr);
+            assert_close(&got_phase, &phase, 1e-9, expr);
+            if let Some((g, p)) = closed {
+                if !g.is_empty() {
+                    assert_close(&got_gain, &g, 1e-12, expr);
+                }
+                assert_close(&got_phase, &p, 1e-12, expr);
+            }
+            assert!(!cr.truncated, "{expr}");
+            assert_eq!(cr.neutral_level, 0.0, "{expr}");
+            assert_eq!(cr.open_rhp, 0, "{expr}");
+        }
+        // the closed forms' magnitudes: |L(j sqrt 3)| = 1/2 and L(0) = -0.75 (listed at w = 0)
+        let cr = crossings(&open("4/(s+1)^3"));
+        assert!((cr.phase[0].1.norm() - 0.5).abs() < 1e-12, "{cr:?}");
+        let cr = crossings(&open("1.5*(s-1)/(s+2)"));
+        assert_eq!(cr.phase.len(), 1, "{cr:?}");
+        assert_eq!(cr.phase[0], (0.0, Complex64::new(-0.75, 0.0)));
+        assert_eq!(crossings(&open("1/(s*(s-1)*(s-2))")).open_rhp, 2);
+    }
+
+    /// The critical multipliers `1/|L|` of the phase crossings.
+    fn multipliers(cr: &Crossings) -> impl Iterator<Item = f64> + '_ {
+        cr.phase.iter().map(|(_, l)| 1.0 / l.norm())
+    }
+
+    /// Multipliers between the critical ones `ks`: half the smallest, the geometric means of
+    /// neighbours and (with `above`) twice the largest.
+    fn probes(mut ks: Vec<f64>, above: bool) -> Vec<f64> {
+        ks.retain(|k| *k > 0.0 && k.is_finite());
+        ks.sort_by(f64::total_cmp);
+        ks.dedup_by(|a, b| (*a - *b).abs() <= 1e-9 * *b);
+        let mut p = vec![0.5 * ks.first().copied().unwrap_or(1.0)];
+        p.extend(ks.windows(2).map(|w| (w[0] * w[1]).sqrt()));
+        if above {
+            p.push(2.0 * ks.last().copied().unwrap_or(1.0));
+        }
+        p
+    }
+
+    /// Closed forms of crossovers outside the grid and next to imaginary-axis poles:
+    /// 1e8/(s+1) has |L| = 1 at w = sqrt(1e16 - 1) (above the grid, 1e3 rad/s), 1e-5/(s(s+1))
+    /// at w^2 (1 + w^2) = 1e-10 (below it, 1e-3 rad/s; to 1e-9 there, the root finder's
+    /// tolerance 1e-15 being absolute below w = 1), c (s+1)/(s+2) with c = 1 + 1e-7 (|L|
+    /// rises to c > 1 beyond the grid) at w^2 = (4 - c^2)/(c^2 - 1), and 1/(s (s^2+1)) at the
+    /// real root of w^3 - w - 1 (|L| = 1/(w |1 - w^2|)), while its L(jw) = -j/(w (1 - w^2)) is
+    /// never real: no phase crossing. e^{-s}/(s^2+16) = e^{-jw}/(16 - w^2) is real and negative
+    /// at w = pi below the pole and at w = 2 pi m above it, with multipliers |16 - w^2|: pi and
+    /// the first three beyond 16 - pi^2 are listed.
+    #[test]
+    fn crossovers_beyond_the_grid_and_at_axis_poles() {
+        let c = 1.0f64 + 1e-7;
+        let w_c = ((4.0 - c * c) / (c * c - 1.0)).sqrt();
+        for (expr, w, rel) in [
+            ("1e8/(s+1)", (1e16f64 - 1.0).sqrt(), 1e-12),
+            (
+                "1e-5/(s*(s+1))",
+                (2e-10 / (1.0 + (1.0 + 4e-10f64).sqrt())).sqrt(),
+                1e-9,
+            ),
+            ("1.0000001*(s+1)/(s+2)", w_c, 1e-6),
+            (
+                "1/(s*(s^2+1))",
+                bisect(&|w: f64| w * w * w - w - 1.0, 1.0, 2.0),
+                1e-12,
+            ),
+        ] {
+            let cr = crossings(&open(expr));
+            let got: Vec<f64> = cr.gain.iter().map(|x| x.0).collect();
+            assert_close(&got, &[w], rel, expr);
+            assert!((cr.gain[0].1.norm() - 1.0).abs() < 1e-9, "{expr}: {cr:?}");
+        }
+        assert!(crossings(&open("1/(s*(s^2+1))")).phase.is_empty());
+        let lp = open("exp(-s)/(s^2+16)");
+        let cr = crossings(&lp);
+        let want = [PI, 2.0 * PI, 4.0 * PI, 6.0 * PI];
+        assert_close(&phase_freqs(&lp, &cr), &want, 1e-12, "exp(-s)/(s^2+16)");
+        for ((_, l), w) in cr.phase.iter().zip(want) {
+            assert!((1.0 / l.norm() - (16.0 - w * w).abs()).abs() < 1e-9 * w * w);
+        }
+    }
+
+    /// The delayed loops' listed phase crossings against closed forms (FOPDT P loops
+    /// `K e^{-s}/(s+1)`: w + atan w = (2m+1) pi, |L| = K/sqrt(1+w^2); |L| = 1 at
+    /// w = sqrt(K^2 - 1)) and a brute-force scan, with the tail rule: crossings are listed
+    /// until three have multipliers `1/|L|` above all before the final monotone piece and 1.
+    /// For `e^{-0.4s}/(s-1)` the phase `-pi + atan w - 0.4 w` is stationary at w = sqrt 1.5, and
+    /// L(0) = -1 is listed; for the resonant loop the final piece starts past the peak at 10 rad/s;
+    /// the neutral loop `0.5 (s-1) e^{-s}/(s+2)` (|L(j inf)| = 1/2) lists L(0) = -1/4 and ten
+    /// tail crossings, whose multipliers fall towards 2.
+    #[test]
+    fn delayed_crossings_follow_the_tail_rule() {
+        for (expr, k, m_count) in [("2*exp(-s)/(s+1)", 2.0, 3), ("20*exp(-s)/(s+1)", 20.0, 6)] {
+            let lp = open(expr);
+            let cr = crossings(&lp);
+            let want: Vec<f64> = (0..m_count)
+                .map(|m| {
+                    let lev = (2 * m + 1) as f64 * PI;
+                    bisect(&|w: f64| w + w.atan() - lev, 0.0, lev)
+                })
+                .collect();
+            assert_close(&phase_freqs(&lp, &cr), &want, 1e-12, expr);
+            let ks: Vec<f64> = want.iter().map(|w| (1.0 + w * w).sqrt() / k).collect();
+            let beyond = ks.iter().filter(|x| **x > 1.0).count();
+            assert_eq!(beyond, MIN_TAIL_CROSSINGS, "{expr}: {ks:?}");
+            let got_gain: Vec<f64> = cr.gain.iter().map(|x| x.0).collect();
+            assert_close(&got_gain, &[(k * k - 1.0f64).sqrt()], 1e-12, expr);
+            assert!(cr.truncated, "{expr}");
+            assert_eq!(cr.neutral_level, 0.0, "{expr}");
+        }
+        // (expression, the start of the final piece, expected count before it, L(0) listed)
+        for (expr, w_mono, hi) in [
+            ("exp(-0.4*s)/(s-1)", 1.5f64.sqrt(), 60.0),
+            ("exp(-s)/((s+1)*(0.01*s^2+0.002*s+1))", 10.0, 40.0),
+            ("(0.5*s-0.5)*exp(-s)/(s+2)", 0.0, 80.0),
+        ] {
+            let lp = open(expr);
+            let cr = crossings(&lp);
+            let (_, all) = brute(&lp, 1e-3, hi, 400_000);
+            let mult = |w: f64| 1.0 / lp.eval(w).norm();
+            let l0 = lp.tf.dc_value().unwrap();
+            let mut k_before = if l0 < 0.0 { 1.0 / l0.abs() } else { 0.0 };
+            for &w in all.iter().filter(|w| **w < w_mono) {
+                k_before = f64::max(k_before, mult(w));
+            }
+            k_before = k_before.max(1.0);
+            let (mut n, mut beyond, mut tail) = (0, 0, 0);
+            for &w in &all {
+                n += 1;
+                if w < w_mono {
+                    continue;
+                }
+                tail += 1;
+                beyond += usize::from(mult(w) > k_before);
+                if beyond >= MIN_TAIL_CROSSINGS
+                    || (lp.tf.relative_degree() == Some(0) && tail >= 10)
+                {
+                    break;
+                }
+            }
+            assert_close(&phase_freqs(&lp, &cr), &all[..n], 1e-9, expr);
+            assert_eq!(cr.phase[0].0 == 0.0, l0 < 0.0, "{expr}");
+            assert!(cr.truncated, "{expr}");
+        }
+        // a pure delay: |L| constant (no stationary point of ln|L| on the grid, where its
+        // derivative is 0), phase -w: crossings at (2m+1) pi, all with multiplier 2 > 1
+        let lp = open("0.5*exp(-s)");
+        let cr = crossings(&lp);
+        let want: Vec<f64> = (0..3).map(|m| (2 * m + 1) as f64 * PI).collect();
+        assert_close(&phase_freqs(&lp, &cr), &want, 1e-12, "0.5 exp(-s)");
+        let cr = crossings(&open("(0.5*s-0.5)*exp(-s)/(s+2)"));
+        assert_eq!(cr.phase.len(), 11, "{cr:?}");
+        assert!((cr.neutral_level - 0.5).abs() < 1e-15);
+        assert!(cr.rhp_at(1.9).is_some());
+        assert_eq!(cr.rhp_at(2.0), None);
+        assert_eq!(cr.open_rhp, 0);
+        assert_eq!(crossings(&open("exp(-0.4*s)/(s-1)")).open_rhp, 1);
+    }
+
+    /// Polynomial roots: `rhp_at(k)` is the number of roots of `den + k num` in the open right
+    /// half plane, for k below, between and above the critical multipliers (origin poles,
+    /// imaginary-axis poles and zeros, RHP poles, L(0) < 0, a biproper loop with L(j inf) < 0).
+    #[test]
+    fn ray_count_matches_closed_loop_roots() {
+        for expr in [
+            "4/(s+1)^3",
+            "1/((s-1)*(s+2))",
+            "(s+2)/((s-1)*(s+3)*(0.5*s+1))",
+            "0.5*(s+1)^2/(s^3*(0.1*s+1)^2)",
+            "1/(s*(s+1))",
+            "1/(s^2*(s+1))",
+            "(s+0.5)/(s^2*(s+5)*(s+10))",
+            "1/(s*(s^2+1))",
+            "(s+0.5)/((s^2+1)*(s+2))",
+            "(s+3)/((s^2+4)*(s+1))",
+            "(s^2+4)/(s+1)^3",
+            "(-1.5*s+1.5)/(s+2)",
+            "1.5*(s-1)/(s+2)",
+            "5*(s^2+0.02*s+4.41)/((s^2+0.02*s+4)*(s+1))",
+            "(s-1)/((s+1)*(s+2))",
+        ] {
+            let lp = open(expr);
+            let cr = crossings(&lp);
+            let ray = cr
+                .ray
+                .clone()
+                .unwrap_or_else(|| panic!("{expr}: no ray count"));
+            let ks = ray.iter().map(|r| r.multiplier).chain(multipliers(&cr));
+            for k in probes(ks.collect(), true) {
+                let want = lp
+                    .tf
+                    .den
+                    .add(&lp.tf.num.scale(k))
+                    .roots()
+                    .iter()
+                    .filter(|r| is_rhp(**r))
+                    .count();
+                assert_eq!(cr.rhp_at(k), Some(want), "{expr} at k = {k}: {ray:?}");
+            }
+        }
+    }
+
+    /// A second method: `rhp_at(k)` of delayed loops equals the Nyquist winding count of the
+    /// adaptive scan (`closed_loop_rhp` of `k L`) between the listed critical multipliers.
+    #[test]
+    fn delayed_ray_count_matches_the_winding_count() {
+        for expr in [
+            "2*exp(-s)/(s+1)",
+            "exp(-0.4*s)/(s-1)",
+            "exp(-s)/((s+1)*(0.01*s^2+0.002*s+1))",
+            "exp(-0.5*s)/(s*(s+1))",
+            "(0.5*s-0.5)*exp(-s)/(s+2)",
+        ] {
+            let lp = open(expr);
+            let cr = crossings(&lp);
+            for k in probes(multipliers(&cr).collect(), false) {
+                let want = crate::analysis::closed_loop_rhp(&lp.scaled(k)).unwrap();
+                assert_eq!(cr.rhp_at(k), want, "{expr} at k = {k}");
+            }
+        }
+    }
+
+    /// Complex arithmetic: `ln|jw - z| - ln w` for single roots on both branches of the formula,
+    /// and the series `1/(2 w^2) - 1/(4 w^4)` for z = -1 at w = 1e8 (where the direct form loses
+    /// every digit); `ln|jw| - ln w = 0`.
+    #[test]
+    fn log_magnitude_term_matches_complex_arithmetic() {
+        for z in [
+            (-0.5, 2.0),
+            (0.7, -1.3),
+            (-2.0, 0.0),
+            (3.0, 0.0),
+            (0.0, 1.5),
+        ] {
+            for w in [0.01, 0.3, 1.0, 1.7, 2.0, 5.0, 50.0, 3e3] {
+                let want = Complex64::new(-z.0, w - z.1).norm().ln() - f64::ln(w);
+                let got = ln_abs_minus_ln_w(w, z);
+                assert!(
+                    (got - want).abs() < 1e-13 * (1.0 + want.abs()),
+                    "{z:?} {w}: {got}"
+                );
+            }
+        }
+        let w = 1e8;
+        let want = 0.5 / (w * w) - 0.25 / (w * w * w * w);
+        assert!((ln_abs_minus_ln_w(w, (-1.0, 0.0)) - want).abs() < 1e-12 * want);
+        assert_eq!(ln_abs_minus_ln_w(3.0, (0.0, 0.0)), 0.0);
+    }
+
+    /// Complex arithmetic: `arg_continuous` equals arg(jw - z) modulo 2 pi, its steps between
+    /// close frequencies are those of arg((j w2 - z)/(j w1 - z)), and at w = b it is 0 for a root
+    /// in the left half plane and pi for one in the right (so the branch is continuous in w).
+    /// On the axis: -pi/2 below the root, pi/2 above, the mean 0 at it, and pi/2 for z = 0 at
+    /// w = 0 (the limit w -> 0+).
+    #[test]
+    fn phase_term_is_the_continuous_branch() {
+        for z in [(-0.5, 2.0), (0.7, -1.3), (-2.0, 0.0), (3.0, 0.0)] {
+            let at_b = if z.0 < 0.0 { 0.0 } else { PI };
+            assert!((arg_continuous(z.1, z) - at_b).abs() < 1e-15, "{z:?}");
+            let mut w = -20.0;
+            while w < 20.0 {
+                let (p, q) = (
+                    Complex64::new(-z.0, w - z.1),
+                    Complex64::new(-z.0, w + 0.01 - z.1),
+                );
+                let step = arg_continuous(w + 0.01, z) - arg_continuous(w, z);
+                assert!((step - (q / p).arg()).abs() < 1e-12, "{z:?} {w}");
+                let d = (arg_continuous(w, z) - p.arg()).rem_euclid(2.0 * PI);
+                assert!(d.min(2.0 * PI - d) < 1e-12, "{z:?} {w}");
+                w += 0.01;
+            }
+        }
+        assert_eq!(arg_continuous(1.0, (0.0, 2.0)), -0.5 * PI);
+        assert_eq!(arg_continuous(3.0, (0.0, 2.0)), 0.5 * PI);
+        assert_eq!(arg_continuous(2.0, (0.0, 2.0)), 0.0);
+        assert_eq!(arg_continuous(0.0, (0.0, 0.0)), 0.5 * PI);
+        assert_eq!(arg_continuous(1.0, (0.0, 0.0)), 0.5 * PI);
+        assert_eq!(arg_continuous(-1.0, (0.0, -2.0)), 0.5 * PI);
+    }
+
+    /// Complex arithmetic and central differences (of ln|L| and of arg(L(w+h)/L(w-h))) for a
+    /// factored loop of single complex roots, a RHP pole, an origin pole and a delay.
+    #[test]
+    fn factored_loop_matches_complex_arithmetic() {
+        let f = factored(
+            -2.5,
+            &[(0.7, -1.3), (-3.0, 0.0)],
+            &[(-0.5, 2.0), (1.0, 0.0), (0.0, 0.0), (-0.2, -4.0)],
+            0.3,
+        );
+        assert_eq!(f.excess(), -2);
+        assert_eq!(f.origin_poles(), 1);
+        for w in [0.05, 0.4, 1.0, 1.9, 2.0, 3.3, 4.0, 10.0, 80.0] {
+            let l = direct(&f, w);
+            assert!((f.ln_mag(w) - l.norm().ln()).abs() < 1e-12, "{w}");
+            assert!((f.value(w) - l).norm() < 1e-12 * l.norm(), "{w}");
+            let h = 1e-5 * w;
+            let (lp, lm) = (direct(&f, w + h), direct(&f, w - h));
+            let dm = (lp.norm().ln() - lm.norm().ln()) / (2.0 * h);
+            let dp = (lp / lm).arg() / (2.0 * h);
+            assert!((f.d_ln_mag(w) - dm).abs() < 1e-6 * (1.0 + dm.abs()), "{w}");
+            assert!((f.d_phase(w) - dp).abs() < 1e-6 * (1.0 + dp.abs()), "{w}");
+            let step = f.phase(w * 1.001) - f.phase(w);
+            assert!(
+                (step - (direct(&f, w * 1.001) / l).arg()).abs() < 1e-9,
+                "{w}"
+            );
+        }
+        let f = factored(1.0, &[(-1.0, 0.0)], &[(-1.0, 0.0)], 0.0);
+        assert_eq!(f.excess(), 0);
+        let f = factored(1.0, &[], &[(-1.0, 0.0), (0.0, 0.0), (0.0, 0.0)], 0.0);
+        assert_eq!((f.excess(), f.origin_poles()), (-3, 2));
+    }
+
+    /// The grid of the module's doc: from 1e-3 of the slowest characteristic frequency (|root|
+    /// > 0, 1/delay) to 1e3 of the fastest (1e-3 to 1e3 without any), at least 16 log points a
+    /// decade, and the points b -+ r|a| (r in {0, 1/8, ..., 16}) of each root a + jb with b > 0,
+    /// r|a| (r in {1/4, ..., 4}) of each real one (with a delay, 1/delay = 4 is neither extreme).
+    #[test]
+    fn grid_resolves_every_root() {
+        let zeros = [(-0.02, 3.0), (-0.02, -3.0)];
+        let poles = [
+            (-2.0, 0.0),
+            (0.5, 0.0),
+            (-0.1, 40.0),
+            (-0.1, -40.0),
+            (0.0, 0.0),
+        ];
+        let f = factored(1.0, &zeros, &poles, 0.25);
+        let g = f.grid();
+        let (lo, hi) = (0.5e-3, 0.1f64.hypot(40.0) * 1e3);
+        assert!(
+            (g[0] - lo).abs() < 1e-15 && (g[g.len() - 1] - hi).abs() < 1e-9,
+            "{g:?}"
+        );
+        let step = 10f64.powf(1.0 / 16.0) * (1.0 + 1e-12);
+        assert!(g.windows(2).all(|p| p[0] < p[1] && p[1] / p[0] <= step));
+        let has = |w: f64| g.iter().any(|x| (x - w).abs() <= 1e-14 * w);
+        for (a, b) in zeros.iter().chain(&poles) {
+            let r = a.abs();
+            if *b > 0.0 {
+                for f in [0.0, 0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0] {
+                    for w in [b + f * r, b - f * r] {
+                        assert!(w <= 0.0 || has(w), "{w} for {a} + j{b}");
+                    }
+                }
+            } else if *b == 0.0 && r > 0.0 {
+                for f in [0.25, 0.5, 1.0, 2.0, 4.0] {
+                    assert!(has(f * r), "{} for {a}", f * r);
+                }
+            }
+        }
+        // (poles, delay, first and last point): no characteristic frequency; a pole alone; the
+        // delay's 1/theta = 100 the fastest
+        for (poles, delay, lo, hi) in [
+            (vec![(0.0, 0.0), (0.0, 0.0)], 0.0, 1e-3, 1e3),
+            (vec![(-2.0, 0.0)], 0.0, 2e-3, 2e3),
+            (vec![(-2.0, 0.0)], 0.01, 2e-3, 1e5),
+        ] {
+            let g = factored(1.0, &[], &poles, delay).grid();
+            assert!((g[0] - lo).abs() < 1e-15 * lo, "{g:?}");
+            assert!((g[g.len() - 1] - hi).abs() < 1e-12 * hi, "{g:?}");
+            assert!(g.windows(2).all(|p| p[0] < p[1] && p[1] / p[0] <= step));
+        }
+    }
+
+    /// Roots by construction: a double pair on the axis at +-j is one pole of multiplicity 2, so
+    /// is one at 10j computed 5e-9 apart (within 1e-9 |b|) but not 2e-8 apart; the zeros of
+    /// s^2 + 4 are put on the axis at 2 (the snap of `parts`).
+    #[test]
+    fn axis_roots_and_multiplicities() {
+        let f = factored(
+            1.0,
+            &[(0.0, 3.0)],
+            &[
+                (0.0, 1.0),
+                (0.0, -1.0),
+                (0.0, 1.0),
+                (0.0, -1.0),
+                (0.0, 2.0),
+                (-1.0, 5.0),
+            ],
+            0.0,
+        );
+        assert_eq!(f.axis_poles(), vec![(1.0, 2), (2.0, 1)]);
+        assert_eq!(f.axis_zeros(), vec![3.0]);
+        // a double pair at +-10j computed 5e-9 apart (within 1e-9 of |b|)
+        let f = factored(
+            1.0,
+            &[],
+            &[(0.0, 10.0 + 5e-9), (0.0, 10.0), (0.0, 10.0 + 2e-8)],
+            0.0,
+        );
+        assert_eq!(f.axis_poles(), vec![(10.0, 2), (10.0 + 2e-8, 1)]);
+        let f = Factored::new(&open("(s^2+4)/((s+1)*(s^2+9))")).unwrap();
+        let (z, p) = (f.axis_zeros(), f.axis_poles());
+        assert!(z.len() == 1 && (z[0] - 2.0).abs() < 1e-12, "{z:?}");
+        assert!(
+            p.len() == 1 && (p[0].0 - 3.0).abs() < 1e-12 && p[0].1 == 1,
+            "{p:?}"
+        );
+    }
+
+    /// Counting by hand: the odd multiples of pi strictly inside an interval, the levels
+    /// -(2m+1) pi met along a monotone piece (in the order met, open ends excluded to 1e-12,
+    /// the closed lower end included), and the tie-break of a limit angle at an odd multiple.
+    #[test]
+    fn levels_and_odd_multiples() {
+        assert_eq!(odd_pi_inside(0.0, 2.0 * PI), 1);
+        assert_eq!(odd_pi_inside(-PI, PI), 0);
+        assert_eq!(odd_pi_inside(-PI - 0.1, PI + 0.1), 2);
+        assert_eq!(odd_pi_inside(0.5, 10.0), 2);
+        assert_eq!(odd_pi_inside(-10.0, -0.5), 2);
+        assert_eq!(odd_pi_inside(-100.5 * PI, -90.0 * PI), 5);
+        assert_eq!(odd_pi_inside(PI - 1e-9, PI + 1e-9), 1);
+        assert_eq!(odd_pi_inside(2.0, 1.0), 0);
+        assert_eq!(tie_break(PI, 1.0), PI - 1e-9);
+        assert_eq!(tie_break(-3.0 * PI, -1.0), -3.0 * PI + 1e-9);
+        assert_eq!(tie_break(1.0, 1.0), 1.0);
+        assert_eq!(tie_break(2.0 * PI, 1.0), 2.0 * PI);
+        let lv = |a, b, oa, ob| phase_levels(a, b, oa, ob);
+        assert_eq!(lv(0.0, -4.0 * PI, false, true), vec![-PI, -3.0 * PI]);
+        assert_eq!(lv(-4.0 * PI, 0.0, false, true), vec![-3.0 * PI, -PI]);
+        assert_eq!(lv(4.0 * PI, 0.5, true, true), vec![3.0 * PI, PI]);
+        assert_eq!(lv(-100.5 * PI, -90.0 * PI, true, true).len(), 5);
+        assert_eq!(lv(-PI, 0.0, false, true), vec![-PI]);
+        assert_eq!(lv(-PI, 0.0, true, true), Vec::<f64>::new());
+        assert_eq!(lv(0.0, -PI, false, false), vec![-PI]);
+        assert_eq!(lv(0.0, -PI, false, true), Vec::<f64>::new());
+        assert_eq!(lv(-PI + 1e-13, -2.0 * PI, false, true), vec![-PI]);
+        assert_eq!(lv(-PI + 1e-13, -2.0 * PI, true, true), Vec::<f64>::new());
+        assert_eq!(lv(-3.0 * PI, -PI, true, true), Vec::<f64>::new());
+        assert_eq!(lv(-2.0 * PI, -PI + 1e-13, true, false), vec![-PI]);
+        assert_eq!(lv(-2.0 * PI, -PI + 1e-13, true, true), Vec::<f64>::new());
+    }
+
+    /// Closed forms of the end searches: ln w + c = 0 at w = e^{-c} below w = 1, 2w = 1/2 at
+    /// w = 1/4, ln w - c = 0 at e^c above; none where the function does not reach the level.
+    #[test]
+    fn end_searches_find_the_closed_form() {
+        let w = lower_end(&|w: f64| w.ln() + 5.0, 1.0, 0.0).unwrap();
+        assert!((w.ln() + 5.0).abs() < 1e-12, "{w}");
+        assert_eq!(lower_end(&|w: f64| w.ln(), 0.5, 1.0), None);
+        let w = lower_end(&|w: f64| 2.0 * w, 1.0, 0.5).unwrap();
+        assert!((w - 0.25).abs() < 1e-14);
+        for c in [5.0, 600.0] {
+            let w = upper_end(&|w: f64| w.ln() - c, 0.0, 1.0).unwrap();
+            assert!((w.ln() - c).abs() < 1e-12, "{c}: {w}");
+        }
+        assert_eq!(upper_end(&|w: f64| w.ln() - 800.0, 0.0, 1.0), None);
+        assert_eq!(upper_end(&|w: f64| -w, 0.0, 1.0), None);
+        let w = upper_end(&|w: f64| w, 100.0, 10.0).unwrap();
+        assert_eq!(w, 100.0);
+        assert!((solve(&|w: f64| w * w, 2.0, 0.0, 3.0) - 2f64.sqrt()).abs() < 1e-14);
+    }
+}
