@@ -258,7 +258,7 @@ impl Factored {
                 let x = crate::numeric::find_root(df, prev.0, w, prev.1, d, 1e-14);
                 out.push(x);
             }
-            prev = (w, d);
+            prev = if d == 0.0 { prev } else { (w, d) }; // a 0 on a grid point: keep the last sign
         }
         out.retain(|w| *w > 0.0 && w.is_finite());
         out.sort_by(f64::total_cmp);
@@ -832,11 +832,17 @@ mod tests {
     /// bisected) and closed forms: 4/(s+1)^3 crosses -180 deg at w = sqrt 3 with |L| = 1/2 and
     /// |L| = 1 at w = sqrt(4^(2/3) - 1); 0.5 (s+1)^2/(s^3 (0.1s+1)^2) crosses -180 deg where
     /// atan w - atan(w/10) = 45 deg, w = (9 -+ sqrt 41)/2; 1.5 (s-1)/(s+2) has L(0) = -0.75 and
-    /// |L| = 1 at w = sqrt 1.4; the notch loop has three gain crossovers and two phase crossings
+    /// |L| = 1 at w = sqrt 1.4; 1.1 (s+1)^2/((s+2)(s+0.5)) has |L| = 1.1 at both ends and its
+    /// minimum 0.88 at w = 1 (d ln|L|/dw = 2w/(1+w^2) - w/(4+w^2) - w/(1/4+w^2) = 0), a grid
+    /// point (the zeros' |root|), so two crossovers; s/(s+1)^4 (L(0) = 0, not a crossing) has
+    /// phase pi/2 - 4 atan w = -pi at w = tan(3 pi/8) = 1 + sqrt 2; the notch loop has three gain crossovers and two phase crossings
     /// within 5% of its lightly damped roots.
     #[test]
     fn rational_crossings_match_a_brute_force_scan() {
-        let cases: [(&str, Option<(Vec<f64>, Vec<f64>)>); 4] = [
+        // |L|^2 = 1: 1.21 (1 + u)^2 = (4 + u)(1/4 + u) in u = w^2, 0.21 u^2 - 1.83 u + 0.21 = 0
+        let disc = (1.83f64 * 1.83 - 4.0 * 0.21 * 0.21).sqrt();
+        let dip = [((1.83 - disc) / 0.42).sqrt(), ((1.83 + disc) / 0.42).sqrt()];
+        let cases: [(&str, Option<(Vec<f64>, Vec<f64>)>); 6] = [
             (
                 "4/(s+1)^3",
                 Some((vec![(4f64.powf(2.0 / 3.0) - 1.0).sqrt()], vec![3f64.sqrt()])),
@@ -849,6 +855,8 @@ mod tests {
                 )),
             ),
             ("1.5*(s-1)/(s+2)", Some((vec![1.4f64.sqrt()], vec![]))),
+            ("1.1*(s+1)^2/((s+2)*(s+0.5))", Some((dip.to_vec(), vec![]))),
+            ("s/(s+1)^4", Some((vec![], vec![1.0 + 2f64.sqrt()]))),
             ("5*(s^2+0.02*s+4.41)/((s^2+0.02*s+4)*(s+1))", None),
         ];
         for (expr, closed) in cases {
@@ -875,6 +883,7 @@ mod tests {
         let cr = crossings(&open("1.5*(s-1)/(s+2)"));
         assert_eq!(cr.phase.len(), 1, "{cr:?}");
         assert_eq!(cr.phase[0], (0.0, Complex64::new(-0.75, 0.0)));
+        assert_eq!(crossings(&open("s/(s+1)^4")).phase.len(), 1);
         assert_eq!(crossings(&open("1/(s*(s-1)*(s-2))")).open_rhp, 2);
     }
 
@@ -930,6 +939,17 @@ mod tests {
             assert!((cr.gain[0].1.norm() - 1.0).abs() < 1e-9, "{expr}: {cr:?}");
         }
         assert!(crossings(&open("1/(s*(s^2+1))")).phase.is_empty());
+        // 0.5/((s+0.1)(s^2+4)): |L| = 0.5/(sqrt(0.01 + w^2) |4 - w^2|) = 1 twice below the pole
+        // at 2 and once above
+        let g = |w: f64| 0.5f64.ln() - ((0.01 + w * w).sqrt() * (4.0 - w * w).abs()).ln();
+        let want = [
+            bisect(&g, 0.01, 0.5),
+            bisect(&g, 1.0, 1.999),
+            bisect(&g, 2.001, 3.0),
+        ];
+        let cr = crossings(&open("0.5/((s+0.1)*(s^2+4))"));
+        let got: Vec<f64> = cr.gain.iter().map(|x| x.0).collect();
+        assert_close(&got, &want, 1e-12, "0.5/((s+0.1)(s^2+4))");
         let lp = open("exp(-s)/(s^2+16)");
         let cr = crossings(&lp);
         let want = [PI, 2.0 * PI, 4.0 * PI, 6.0 * PI];
@@ -946,16 +966,25 @@ mod tests {
     /// For `e^{-0.4s}/(s-1)` the phase `-pi + atan w - 0.4 w` is stationary at w = sqrt 1.5, and
     /// L(0) = -1 is listed; for the resonant loop the final piece starts past the peak at 10 rad/s;
     /// the neutral loop `0.5 (s-1) e^{-s}/(s+2)` (|L(j inf)| = 1/2) lists L(0) = -1/4 and ten
-    /// tail crossings, whose multipliers fall towards 2.
+    /// tail crossings, whose multipliers fall towards 2; for (s+10)^2 e^{-s}/(s+1)^3 both
+    /// d ln|L|/dw = 2w/(100+w^2) - 3w/(1+w^2) and d arg L/dw = 20/(100+w^2) - 3/(1+w^2) - 1 are
+    /// negative (all in the tail), and the phase falls by less than 2 pi per 2 pi/theta rad/s;
+    /// -0.5 (s-1)^3 e^{-0.01s}/(s+1)^3 (|L| = 1/2, phase 4 pi - 6 atan w - 0.01 w, all in the
+    /// tail) crosses 3 pi, pi and -pi first. The FOPDT closed form with theta = pi:
+    /// pi w + atan w = (2m+1) pi.
     #[test]
     fn delayed_crossings_follow_the_tail_rule() {
-        for (expr, k, m_count) in [("2*exp(-s)/(s+1)", 2.0, 3), ("20*exp(-s)/(s+1)", 20.0, 6)] {
+        for (expr, k, m_count, theta) in [
+            ("2*exp(-s)/(s+1)", 2.0, 3, 1.0),
+            ("20*exp(-s)/(s+1)", 20.0, 6, 1.0),
+            ("2*exp(-3.141592653589793*s)/(s+1)", 2.0, 4, PI),
+        ] {
             let lp = open(expr);
             let cr = crossings(&lp);
             let want: Vec<f64> = (0..m_count)
                 .map(|m| {
                     let lev = (2 * m + 1) as f64 * PI;
-                    bisect(&|w: f64| w + w.atan() - lev, 0.0, lev)
+                    bisect(&|w: f64| theta * w + w.atan() - lev, 0.0, lev)
                 })
                 .collect();
             assert_close(&phase_freqs(&lp, &cr), &want, 1e-12, expr);
@@ -972,6 +1001,9 @@ mod tests {
             ("exp(-0.4*s)/(s-1)", 1.5f64.sqrt(), 60.0),
             ("exp(-s)/((s+1)*(0.01*s^2+0.002*s+1))", 10.0, 40.0),
             ("(0.5*s-0.5)*exp(-s)/(s+2)", 0.0, 80.0),
+            ("(s+10)^2*exp(-s)/(s+1)^3", 0.0, 40.0),
+            ("(s+10)^2*exp(-8*s)/(s+1)^3", 0.0, 20.0),
+            ("-0.5*(s-1)^3*exp(-0.01*s)/(s+1)^3", 0.0, 2000.0),
         ] {
             let lp = open(expr);
             let cr = crossings(&lp);
@@ -1018,7 +1050,9 @@ mod tests {
 
     /// Polynomial roots: `rhp_at(k)` is the number of roots of `den + k num` in the open right
     /// half plane, for k below, between and above the critical multipliers (origin poles,
-    /// imaginary-axis poles and zeros, RHP poles, L(0) < 0, a biproper loop with L(j inf) < 0).
+    /// imaginary-axis poles and zeros, RHP poles, L(0) < 0, biproper loops with L(j inf) < 0,
+    /// one of them with Im L > 0 below w = 1 and < 0 above, two resonances just above an axis
+    /// pole); every listed ray crossing counts (count != 0).
     #[test]
     fn ray_count_matches_closed_loop_roots() {
         for expr in [
@@ -1037,6 +1071,8 @@ mod tests {
             "1.5*(s-1)/(s+2)",
             "5*(s^2+0.02*s+4.41)/((s^2+0.02*s+4)*(s+1))",
             "(s-1)/((s+1)*(s+2))",
+            "1/((s+0.1)*(s^2+1)*(s^2+0.03*s+1.69)*(s^2+0.03*s+2.25))",
+            "-(s^2+s+1)/(s^2+3*s+1)",
         ] {
             let lp = open(expr);
             let cr = crossings(&lp);
@@ -1044,8 +1080,10 @@ mod tests {
                 .ray
                 .clone()
                 .unwrap_or_else(|| panic!("{expr}: no ray count"));
+            assert!(ray.iter().all(|r| r.count != 0), "{expr}: {ray:?}");
             let ks = ray.iter().map(|r| r.multiplier).chain(multipliers(&cr));
-            for k in probes(ks.collect(), true) {
+            // k = 0: the closed-loop poles are the open loop's
+            for k in std::iter::once(0.0).chain(probes(ks.collect(), true)) {
                 let want = lp
                     .tf
                     .den
