@@ -910,7 +910,8 @@ mod tests {
     /// 1e8/(s+1) has |L| = 1 at w = sqrt(1e16 - 1) (above the grid, 1e3 rad/s), 1e-5/(s(s+1))
     /// at w^2 (1 + w^2) = 1e-10 (below it, 1e-3 rad/s; to 1e-9 there, the root finder's
     /// tolerance 1e-15 being absolute below w = 1), c (s+1)/(s+2) with c = 1 + 1e-7 (|L|
-    /// rises to c > 1 beyond the grid) at w^2 = (4 - c^2)/(c^2 - 1), and 1/(s (s^2+1)) at the
+    /// rises to c > 1 beyond the grid) at w^2 = (4 - c^2)/(c^2 - 1), d (s+2)/(s+1) with
+    /// d = 1 - 1e-7 (|L| falls to d < 1) at w^2 = (4 d^2 - 1)/(1 - d^2), and 1/(s (s^2+1)) at the
     /// real root of w^3 - w - 1 (|L| = 1/(w |1 - w^2|)), while its L(jw) = -j/(w (1 - w^2)) is
     /// never real: no phase crossing. e^{-s}/(s^2+16) = e^{-jw}/(16 - w^2) is real and negative
     /// at w = pi below the pole and at w = 2 pi m above it, with multipliers |16 - w^2|: pi and
@@ -919,6 +920,8 @@ mod tests {
     fn crossovers_beyond_the_grid_and_at_axis_poles() {
         let c = 1.0f64 + 1e-7;
         let w_c = ((4.0 - c * c) / (c * c - 1.0)).sqrt();
+        let d = 1.0f64 - 1e-7;
+        let w_d = ((4.0 * d * d - 1.0) / (1.0 - d * d)).sqrt();
         for (expr, w, rel) in [
             ("1e8/(s+1)", (1e16f64 - 1.0).sqrt(), 1e-12),
             (
@@ -927,6 +930,7 @@ mod tests {
                 1e-9,
             ),
             ("1.0000001*(s+1)/(s+2)", w_c, 1e-6),
+            ("0.9999999*(s+2)/(s+1)", w_d, 1e-6),
             (
                 "1/(s*(s^2+1))",
                 bisect(&|w: f64| w * w * w - w - 1.0, 1.0, 2.0),
