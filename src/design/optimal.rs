@@ -212,10 +212,10 @@ impl Problem<'_> {
         Some((j, self.violations(&f, overshoot, |_, _| {})))
     }
 
-    /// The objective, the violations and their exact gradients, where the problem allows them:
-    /// an ISE objective, sensitivity-peak constraints only, and a 1-dof structure (the
-    /// [`FastEval::eval_with_gradients`] pass). `None` when it does not ([`Self::fg`] with
-    /// central differences then serves).
+    /// Whether the problem has exact gradients ([`Self::fg_grad`]): an ISE objective,
+    /// sensitivity-peak constraints only (Ms, rho, Mt), and a 1-dof structure (the
+    /// [`FastEval::eval_with_gradients`] pass). Otherwise [`Self::fg`] with central differences
+    /// serves.
     fn analytic(&self) -> bool {
         self.spec.objective.criterion == Criterion::Ise
             && self.param.dim() <= 3
