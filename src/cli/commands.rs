@@ -221,8 +221,10 @@ fn identify_dispatch(cmd: Command) -> Result<ExitCode> {
 
 /// `merge`: shard folders into one report.
 fn merge_cmd(dirs: &[std::path::PathBuf], out: &std::path::Path) -> Result<ExitCode> {
-    let (p, run) = loopstudio::studio::merge(dirs, out)?;
-    write_run_report(out, &p, &run)?;
+    let p = loopstudio::studio::merge_problem(dirs)?;
+    let mut w = loopstudio::report::stream::ReportWriter::new(out, &p)?;
+    let run = loopstudio::studio::merge_into(&p, dirs, out, &mut w)?;
+    w.finish(&run)?;
     let s = run.summary;
     errln!(
         "merged {} cases ({} rows, {} failed) into {}",
@@ -945,12 +947,22 @@ fn run_cmd(
         resume,
         shard,
     };
-    let run = if std::io::stderr().is_terminal() {
-        loopstudio::studio::run_observed(&p, &o, &ProgressBarObserver::new())?
+    let bar;
+    let observer: &dyn loopstudio::studio::RunObserver = if std::io::stderr().is_terminal() {
+        bar = ProgressBarObserver::new();
+        &bar
     } else {
-        loopstudio::studio::run(&p, &o)?
+        &loopstudio::studio::Quiet
     };
-    write_run_report(&out, &p, &run)?;
+    // a complete run streams its report as the cases finish; a shard writes case files only
+    let run = if shard.is_none() {
+        let mut w = loopstudio::report::stream::ReportWriter::new(&out, &p)?;
+        let run = loopstudio::studio::run_streamed(&p, &o, observer, &mut w)?;
+        w.finish(&run)?;
+        run
+    } else {
+        loopstudio::studio::run_observed(&p, &o, observer)?
+    };
     let s = run.summary;
     errln!(
         "{}: {} cases ({} reused), {} rows, {} failed or broke a constraint, {:.2} s -> {}",
@@ -967,18 +979,6 @@ fn run_cmd(
     } else {
         ExitCode::SUCCESS
     })
-}
-
-/// The report of a complete run (a shard has none: `merge` writes it).
-fn write_run_report(
-    out: &std::path::Path,
-    p: &loopstudio::studio::problem::Problem,
-    run: &loopstudio::studio::RunOutput,
-) -> Result<()> {
-    if run.report_due {
-        loopstudio::report::write_report(out, p, &run.results, &run.curves, &run.manifest)?;
-    }
-    Ok(())
 }
 
 /// `run` on a scenario problem (a `[process]` table): every controller through the scenario.

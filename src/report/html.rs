@@ -250,6 +250,17 @@ fn ident_table(s: &mut String, results: &[CaseResult], links: &HashMap<String, S
 
 /// The page.
 pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> String {
+    index_html_with(p, results, charts, None)
+}
+
+/// The page, with `digest` (the statistics of a streaming run, whose `results` are its first
+/// cases only) after the file links; a streaming run writes no normalised table files.
+pub(crate) fn index_html_with(
+    p: &Problem,
+    results: &[CaseResult],
+    charts: &[String],
+    digest: Option<&str>,
+) -> String {
     let mut s = String::from("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>");
     s.push_str(&html_escape(&p.name));
     let _ = writeln!(s, "</title><style>{STYLE}</style></head><body>");
@@ -262,7 +273,7 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
     let tables = super::table::norm_tables(results);
     let links = all_links(results, charts);
     let mut files = vec!["cases.csv", "cases.json", "summary.md"];
-    if !tables.is_empty() {
+    if !tables.is_empty() && digest.is_none() {
         files.extend(["table-wide.csv", "table.tex"]);
     }
     files.push("manifest.json");
@@ -271,6 +282,9 @@ pub fn index_html(p: &Problem, results: &[CaseResult], charts: &[String]) -> Str
         .map(|f| format!("<a href=\"{f}\">{f}</a>"))
         .collect();
     let _ = writeln!(s, "<p>Files: {}.</p>", file_links.join(", "));
+    if let Some(d) = digest {
+        s.push_str(d);
+    }
     // the controller table only where there are controllers (an identification study has none)
     let tuning = super::has_controller_rows(results);
     let plants = super::has_plant_rows(results);

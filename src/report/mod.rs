@@ -9,6 +9,7 @@ mod html;
 pub mod latex;
 pub mod scenario;
 pub mod study;
+pub mod stream;
 pub mod sweep;
 pub mod table;
 
@@ -16,6 +17,7 @@ pub(crate) use html::html_escape;
 pub use html::index_html;
 
 use crate::eval::curves::CaseCurves;
+use crate::eval::task::SettingValue;
 use crate::eval::{CaseResult, Row};
 use crate::studio::problem::{Problem, TableLayout};
 use charts::{write_line_chart, LineChart};
@@ -81,22 +83,9 @@ fn param_names(results: &[CaseResult]) -> Vec<String> {
     names
 }
 
-/// Names of the task-setting columns, in order of first appearance.
-fn setting_names(results: &[CaseResult]) -> Vec<String> {
-    let mut names: Vec<String> = Vec::new();
-    for r in results {
-        for (n, _) in &r.settings {
-            if !names.contains(n) {
-                names.push(n.clone());
-            }
-        }
-    }
-    names
-}
-
 /// The numeric columns of `cases.csv`, in order, with the row field each one holds.
 #[allow(clippy::type_complexity)]
-const METRIC_COLUMNS: [(&str, fn(&Row) -> Option<f64>); 45] = [
+pub(crate) const METRIC_COLUMNS: [(&str, fn(&Row) -> Option<f64>); 45] = [
     ("kc", |r| r.kc),
     ("ti", |r| r.ti),
     ("td", |r| r.td),
@@ -144,32 +133,65 @@ const METRIC_COLUMNS: [(&str, fn(&Row) -> Option<f64>); 45] = [
     ("band_relative", |r| r.band_relative),
 ];
 
-/// `cases.csv`: one row per case and controller.
-pub fn cases_csv(results: &[CaseResult]) -> String {
-    let names = param_names(results);
-    let settings = setting_names(results);
-    let mut out = String::from("case_id,expression");
-    for n in names.iter().chain(&settings) {
-        out.push(',');
-        out.push_str(&csv_field(n));
+/// The columns of `cases.csv` that vary with the problem: the sweep parameters and the task
+/// settings, in order of first appearance over the cases.
+pub(crate) struct CsvColumns {
+    params: Vec<String>,
+    settings: Vec<String>,
+}
+
+impl CsvColumns {
+    /// The columns of cases with these parameters and settings (in case order).
+    pub(crate) fn of<'a>(
+        cases: impl Iterator<Item = (&'a [(String, f64)], &'a [(String, SettingValue)])>,
+    ) -> CsvColumns {
+        let mut c = CsvColumns {
+            params: Vec::new(),
+            settings: Vec::new(),
+        };
+        for (params, settings) in cases {
+            for (n, _) in params {
+                if !c.params.contains(n) {
+                    c.params.push(n.clone());
+                }
+            }
+            for (n, _) in settings {
+                if !c.settings.contains(n) {
+                    c.settings.push(n.clone());
+                }
+            }
+        }
+        c
     }
-    out.push_str(
-        ",task,label,status,failed,reason,controller_spec,model,atv_model,stable,constraints_ok",
-    );
-    for (m, _) in METRIC_COLUMNS {
-        out.push(',');
-        out.push_str(m);
+
+    /// The header line.
+    pub(crate) fn header(&self) -> String {
+        let mut out = String::from("case_id,expression");
+        for n in self.params.iter().chain(&self.settings) {
+            out.push(',');
+            out.push_str(&csv_field(n));
+        }
+        out.push_str(
+            ",task,label,status,failed,reason,controller_spec,model,atv_model,stable,constraints_ok",
+        );
+        for (m, _) in METRIC_COLUMNS {
+            out.push(',');
+            out.push_str(m);
+        }
+        out.push_str(",cycle_ok,validation_note");
+        out.push('\n');
+        out
     }
-    out.push_str(",cycle_ok,validation_note");
-    out.push('\n');
-    for r in results {
+
+    /// The lines of one case, appended to `out`.
+    pub(crate) fn rows(&self, r: &CaseResult, out: &mut String) {
         for row in &r.rows {
             let _ = write!(out, "{},{}", csv_field(&r.id), csv_field(&r.expression));
-            for n in &names {
+            for n in &self.params {
                 let v = r.params.iter().find(|(k, _)| k == n).map(|(_, v)| *v);
                 let _ = write!(out, ",{}", num(v));
             }
-            for n in &settings {
+            for n in &self.settings {
                 let v = r
                     .settings
                     .iter()
@@ -203,6 +225,34 @@ pub fn cases_csv(results: &[CaseResult]) -> String {
             );
             out.push('\n');
         }
+    }
+}
+
+/// `cases.csv`: one row per case and controller.
+pub fn cases_csv(results: &[CaseResult]) -> String {
+    let cols = CsvColumns::of(
+        results
+            .iter()
+            .map(|r| (r.params.as_slice(), r.settings.as_slice())),
+    );
+    let mut out = cols.header();
+    for r in results {
+        cols.rows(r, &mut out);
+    }
+    out
+}
+
+/// One case of `cases.json` (a pretty-printed array): the case's pretty JSON indented by two
+/// spaces, as `serde_json::to_string_pretty` prints an array element.
+pub(crate) fn json_element(r: &CaseResult) -> String {
+    let text = serde_json::to_string_pretty(r).unwrap_or_default();
+    let mut out = String::with_capacity(text.len() + text.len() / 16);
+    for (k, line) in text.lines().enumerate() {
+        if k > 0 {
+            out.push('\n');
+        }
+        out.push_str("  ");
+        out.push_str(line);
     }
     out
 }
@@ -278,22 +328,33 @@ fn plant_md(results: &[CaseResult]) -> String {
 
 /// `summary.md`: the tuning table.
 pub fn summary_md(p: &Problem, results: &[CaseResult]) -> String {
-    let mut s = format!("# {}\n\n", p.name);
-    if !p.description.is_empty() {
-        let _ = writeln!(s, "{}\n", p.description);
-    }
     let failed: usize = results
         .iter()
         .flat_map(|r| &r.rows)
         .filter(|r| r.failed())
         .count();
+    let rows = results.iter().map(|r| r.rows.len()).sum::<usize>();
+    let mut s = summary_title(p, results.len(), rows, failed);
+    s.push_str(&summary_body(p, results));
+    s
+}
+
+/// The title of `summary.md` with the counts.
+pub(crate) fn summary_title(p: &Problem, cases: usize, rows: usize, failed: usize) -> String {
+    let mut s = format!("# {}\n\n", p.name);
+    if !p.description.is_empty() {
+        let _ = writeln!(s, "{}\n", p.description);
+    }
     let _ = writeln!(
         s,
-        "{} cases, {} rows, {} failed or broke a constraint (marked **FAILED**).\n",
-        results.len(),
-        results.iter().map(|r| r.rows.len()).sum::<usize>(),
-        failed
+        "{cases} cases, {rows} rows, {failed} failed or broke a constraint (marked **FAILED**).\n"
     );
+    s
+}
+
+/// The tables of `summary.md` for `results`.
+pub(crate) fn summary_body(p: &Problem, results: &[CaseResult]) -> String {
+    let mut s = String::new();
     if has_plant_rows(results) {
         s.push_str(&plant_md(results));
     }
@@ -577,6 +638,17 @@ pub fn write_report(
     write_atomic(&dir.join("cases.csv"), cases_csv(results).as_bytes())?;
     let json = serde_json::to_string_pretty(results).unwrap_or_default();
     write_atomic(&dir.join("cases.json"), json.as_bytes())?;
+    write_listed(dir, p, results, curves, manifest)
+}
+
+/// Everything of the report but `cases.csv` and `cases.json`, listing every case of `results`.
+pub(crate) fn write_listed(
+    dir: &Path,
+    p: &Problem,
+    results: &[CaseResult],
+    curves: &[CaseCurves],
+    manifest: &serde_json::Value,
+) -> Result<(), ReportError> {
     write_atomic(&dir.join("summary.md"), summary_md(p, results).as_bytes())?;
     let tables = table::norm_tables(results);
     if !tables.is_empty() {
@@ -591,11 +663,7 @@ pub fn write_report(
     }
     let mut charts = Vec::new();
     if p.report.charts {
-        let cdir = dir.join("charts");
-        std::fs::create_dir_all(&cdir).map_err(|e| ReportError::Io {
-            path: cdir.display().to_string(),
-            source: e,
-        })?;
+        let cdir = chart_dir(dir)?;
         if let Some(e) = &p.report.errors {
             charts.extend(study::error_charts(
                 &cdir,
@@ -608,15 +676,40 @@ pub fn write_report(
         if crate::studio::keeps_responses(p) {
             charts.extend(sweep::small_multiples(&cdir, results)?);
         }
-        for (r, cv) in results.iter().zip(curves) {
-            charts.extend(case_charts(&cdir, r, cv)?);
-            charts.extend(ident_charts(&cdir, r, cv)?);
-        }
+        charts.extend(per_case_charts(&cdir, results, curves)?);
     }
     write_atomic(
         &dir.join("index.html"),
         index_html(p, results, &charts).as_bytes(),
     )?;
+    write_manifest(dir, manifest)
+}
+
+/// `charts/`, made if missing.
+pub(crate) fn chart_dir(dir: &Path) -> Result<std::path::PathBuf, ReportError> {
+    let cdir = dir.join("charts");
+    std::fs::create_dir_all(&cdir).map_err(|e| ReportError::Io {
+        path: cdir.display().to_string(),
+        source: e,
+    })?;
+    Ok(cdir)
+}
+
+/// The charts of the charted cases (`curves` holds the first ones' curves).
+pub(crate) fn per_case_charts(
+    cdir: &Path,
+    results: &[CaseResult],
+    curves: &[CaseCurves],
+) -> Result<Vec<String>, ReportError> {
+    let mut charts = Vec::new();
+    for (r, cv) in results.iter().zip(curves) {
+        charts.extend(case_charts(cdir, r, cv)?);
+        charts.extend(ident_charts(cdir, r, cv)?);
+    }
+    Ok(charts)
+}
+
+pub(crate) fn write_manifest(dir: &Path, manifest: &serde_json::Value) -> Result<(), ReportError> {
     write_atomic(
         &dir.join("manifest.json"),
         serde_json::to_string_pretty(manifest)

@@ -87,6 +87,12 @@ pub const TINY_DELAY: f64 = 1e-6;
 /// Default steps per fastest time scale: the cubic-Hermite delay line and Simpson integrals are
 /// fourth order, so twenty steps give about 1e-6 relative accuracy on the error integrals.
 const STEPS_PER_FAST: f64 = 20.0;
+/// A doubled step stays below `slow / MIN_STEPS_PER_SLOW` (the metrics' quadrature and the
+/// settling test resolve the slowest time scale).
+const MIN_STEPS_PER_SLOW: f64 = 200.0;
+/// The largest interpolation error of the controller output a doubled step may add, relative
+/// to the largest |u| so far (the default step's own error is of this order).
+const DOUBLING_TOLERANCE: f64 = 1e-9;
 
 /// Simulation settings.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -425,6 +431,9 @@ impl<'a> StepPlan<'a> {
         let mut nd = 0usize;
         if self.plant.delay > 0.0 {
             nd = (self.plant.delay / dt).ceil().max(1.0) as usize;
+            if doubling_allowed(s, self.ctrl.limits.is_some()) {
+                nd = doubling_friendly(nd);
+            }
             dt = self.plant.delay / nd as f64;
         }
         let (r_val, d_val) = match self.input {
@@ -463,6 +472,22 @@ impl<'a> StepPlan<'a> {
         out.delay_neglected = self.delay_neglected;
         Ok(run.m.result(self.input, stable, r_val, s, dt, out))
     }
+}
+
+/// Whether these settings let the step double once the loop is smooth (see
+/// `StepRun::may_double`).
+fn doubling_allowed(s: &SimSettings, limited: bool) -> bool {
+    s.dt.is_none() && s.horizon.is_none() && s.noise_std == 0.0 && !s.record && !limited
+}
+
+/// The least `q 2^m >= nd` with `8 <= q < 16` (`nd` itself below 16): steps per delay that
+/// halve `m` times, at most 12.5 % more than `nd`.
+fn doubling_friendly(nd: usize) -> usize {
+    if nd < 16 {
+        return nd;
+    }
+    let m = nd.ilog2() - 3;
+    nd.div_ceil(1 << m) << m
 }
 
 /// Simulate a unit step of `input` for the loop of `c` and `g`, with the closed-loop stability
@@ -558,6 +583,9 @@ struct LoopSystem {
     full: Flat,
     /// the half-step propagation, for a delay-free biproper loop's mid-step error
     half: Option<Flat>,
+    /// the run's system matrices (the propagation of a doubled step is made from them)
+    a_run: DMatrix<f64>,
+    b_used: DMatrix<f64>,
     /// `y' = cpa_run . z + sum cpb_run[jj] v[used[jj]] + dp w'`
     cpa_run: Vec<f64>,
     cpb_run: Vec<f64>,
@@ -671,6 +699,8 @@ impl LoopSystem {
             used,
             full,
             half,
+            a_run,
+            b_used,
             cpa_run,
             cpb_run,
             cpa: plant.a.transpose() * cp,
@@ -729,7 +759,8 @@ const DU_PLUS: usize = 3;
 impl DelayLine {
     fn new(nd: usize) -> DelayLine {
         DelayLine {
-            ring: vec![[0.0; 4]; (nd + 2).next_power_of_two()],
+            // nd + 2 samples for a step, 2 (nd / 2 + 2) for doubling it
+            ring: vec![[0.0; 4]; (nd + 4).next_power_of_two()],
             pushed: 0,
         }
     }
@@ -738,6 +769,11 @@ impl DelayLine {
         let mask = self.ring.len() - 1;
         self.ring[self.pushed & mask] = sample;
         self.pushed += 1;
+    }
+
+    /// The whole sample `i` (`i` among the ring's samples).
+    fn ring_at(&self, i: isize) -> [f64; 4] {
+        [U_MINUS, U_PLUS, DU_MINUS, DU_PLUS].map(|c| self.at(c, i))
     }
 
     /// Column `col` at sample `i` (zero before the start; `i` among the ring's samples).
@@ -765,6 +801,8 @@ struct Metrics {
     y_max: Option<f64>,
     prev_e: Option<f64>,
     prev_u: Option<f64>,
+    /// the largest |u| so far (the scale of the step doubling's tolerance)
+    u_scale: f64,
     last_violation: f64,
     /// the last instant the error leaves the 2 % band (located inside the step)
     last_outside_band: f64,
@@ -776,6 +814,20 @@ struct Metrics {
 }
 
 impl Metrics {
+    /// A maximum of `y` inside a step (`y0`, `ym`, `y1` at its start, middle and end): the
+    /// vertex of the parabola through them, so the overshoot does not depend on where the
+    /// samples fall (nor on the step doubling).
+    fn peak_inside(&mut self, y0: f64, ym: f64, y1: f64) {
+        if ym > y0 && ym > y1 {
+            let a = 2.0 * (y1 - 2.0 * ym + y0);
+            let b = 4.0 * ym - 3.0 * y0 - y1;
+            let top = y0 - b * b / (4.0 * a);
+            if top.is_finite() {
+                self.y_max = Some(self.y_max.map_or(top, |v: f64| v.max(top)));
+            }
+        }
+    }
+
     /// Simpson's rule over one step for the error integrals (exact across a sign change of e
     /// for IAE and ITAE).
     fn add_step(&mut self, t: f64, dt: f64, e: f64, e_mid: f64, e_end: f64, tise_power: u32) {
@@ -999,6 +1051,7 @@ impl StepRun<'_> {
             None => m.tv += u_p.abs(),
         }
         m.peak_e = m.peak_e.max(e.abs());
+        m.u_scale = m.u_scale.max(u_p.abs());
         m.y_max = Some(m.y_max.map_or(y, |v: f64| v.max(y)));
         if self.input == StepInput::Setpoint && m.rise90.is_none() && y >= 0.9 * r_val {
             m.rise90 = Some(t);
@@ -1025,9 +1078,76 @@ impl StepRun<'_> {
         false
     }
 
+    /// Whether the step may double: a delayed loop with the default step and horizon (no noise,
+    /// no output limits, no recorded trace), an even number of steps per delay, a doubled step below
+    /// `slow / MIN_STEPS_PER_SLOW`, and the controller output so smooth over the delay line
+    /// that the cubic Hermite interpolant over two steps misses every sample between them by at
+    /// most `DOUBLING_TOLERANCE` of the largest |u| so far. That interpolant is exactly what a
+    /// doubled step feeds the plant, so the test measures the error it would add.
+    fn may_double(&self) -> bool {
+        if !self.sys.delayed
+            || !doubling_allowed(self.s, self.ctrl.limits.is_some())
+            || self.nd < 2
+            || !self.nd.is_multiple_of(2)
+            || 2.0 * self.dt * MIN_STEPS_PER_SLOW > self.slow
+        {
+            return false;
+        }
+        let line = &self.line;
+        // the next sample is `k = pushed`; the doubled line keeps the samples k - 2j, j = 1..keep
+        let k = line.pushed as isize;
+        let keep = (self.nd / 2 + 2) as isize;
+        let first = k - 2 * keep;
+        if first <= 2 || (2 * keep) as usize > line.ring.len() {
+            return false;
+        }
+        let h = 2.0 * self.dt;
+        let tol = DOUBLING_TOLERANCE * self.m.u_scale.max(f64::MIN_POSITIVE);
+        let mut b = k - 2;
+        while b - 2 >= first {
+            let a = b - 2;
+            let (ua, dua) = (line.at(U_PLUS, a), line.at(DU_PLUS, a));
+            let (ub, dub) = (line.at(U_MINUS, b), line.at(DU_MINUS, b));
+            let mid = 0.5 * (ua + ub) + h * (dua - dub) / 8.0;
+            if (mid - line.at(U_PLUS, a + 1)).abs() > tol
+                || line.at(U_MINUS, a + 1) != line.at(U_PLUS, a + 1)
+            {
+                return false;
+            }
+            b -= 2;
+        }
+        true
+    }
+
+    /// Double the step at sample `k` (the next to be taken): every other sample of the delay
+    /// line, ending with the latest, becomes the new line, and the index moves on so that the
+    /// new line's samples all lie after the start (`k - nd >= 1`). Returns the new index.
+    fn double_step(&mut self, k: usize) -> usize {
+        let nd = self.nd / 2;
+        let old = &self.line;
+        let next = old.pushed as isize;
+        let keep = nd + 2;
+        let mut line = DelayLine::new(nd);
+        // the new index of the next sample: past the start by more than the line's length
+        let k_new = keep + nd + 2;
+        line.pushed = k_new - keep;
+        for j in (1..=keep).rev() {
+            line.push(old.ring_at(next - 2 * j as isize));
+        }
+        debug_assert_eq!(line.pushed, k_new);
+        let _ = k;
+        self.line = line;
+        self.nd = nd;
+        self.dt *= 2.0;
+        k_new
+    }
+
     /// Step until settled, the horizon or divergence.
     fn integrate(&mut self) -> EndOfRun {
-        let (sys, dt, r_val) = (self.sys, self.dt, self.r_val);
+        let (sys, r_val) = (self.sys, self.r_val);
+        let mut doubled: Option<Flat> = None;
+        let mut next_check = 4 * self.nd + 8;
+        let mut t = 0.0;
         let plant: &StateSpace = self.plant;
         let (cp, dp) = (&plant.c, plant.d);
         let mut noise = Noise::new(self.s.seed);
@@ -1038,8 +1158,21 @@ impl StepRun<'_> {
         let mut prev_slope_e = 0.0;
         let mut k = 0usize;
         let t_end;
+        let mut steps = 0usize;
         loop {
-            let t = k as f64 * dt;
+            if steps >= next_check {
+                next_check = steps + self.nd.max(8);
+                if self.may_double() {
+                    k = self.double_step(k);
+                    doubled = Some(Flat::new(&discretize::cubic_hold(
+                        &sys.a_run,
+                        &sys.b_used,
+                        self.dt,
+                    )));
+                }
+            }
+            let dt = self.dt;
+            let full = doubled.as_ref().unwrap_or(&sys.full);
             let nk = if self.s.noise_std > 0.0 {
                 self.s.noise_std * noise.gaussian()
             } else {
@@ -1052,7 +1185,7 @@ impl StepRun<'_> {
                 t_end = t;
                 break;
             }
-            if self.observe(t, k, e, smp.y, smp.u, prev_slope_e) {
+            if self.observe(t, steps, e, smp.y, smp.u, prev_slope_e) {
                 t_end = t;
                 break;
             }
@@ -1069,7 +1202,7 @@ impl StepRun<'_> {
             } else {
                 ([0.0; 4], [self.d_val, r_val, nk, 0.0])
             };
-            sys.step(&sys.full, &z, &coef, &v0, &mut z_next);
+            sys.step(full, &z, &coef, &v0, &mut z_next);
             let w_at = |zz: &DVector<f64>, sgm: f64| -> f64 {
                 if sys.delayed {
                     coef[0] + sgm * (coef[1] + sgm * (coef[2] + sgm * coef[3]))
@@ -1109,9 +1242,12 @@ impl StepRun<'_> {
                 self.m.last_outside_band = t + band_exit(e, e_mid, e_end, band, dt);
             }
             self.m.add_step(t, dt, e, e_mid, e_end, self.s.tise_power);
+            self.m.peak_inside(r_val - e, r_val - e_mid, r_val - e_end);
             std::mem::swap(&mut z, &mut z_next);
             n_prev = nk;
             k += 1;
+            steps += 1;
+            t += dt;
         }
         if self.s.horizon.is_some() {
             self.m.settled = t_end - self.m.last_violation >= self.stretch;

@@ -2,9 +2,12 @@
 //! (one level of parallelism: across cases), resume, shards and merge.
 //!
 //! Each finished case is written to `cases/<id>.json` (temporary name, then rename) with the
-//! problem's hash, so an interrupted run can be resumed and shards can be merged; the report is
-//! assembled from the case files in case order, so `cases.csv` is byte-identical for any thread
-//! count, shard split or resume.
+//! problem's hash, so an interrupted run can be resumed and shards can be merged. Cases are
+//! evaluated in blocks of consecutive cases (in parallel within a block) and handed to a
+//! [`CaseSink`] in case order as each block finishes, so `cases.csv` is written as the run goes
+//! and is byte-identical for any thread count, shard split or resume. A run of more than
+//! `[report] list_limit` cases ([`streams`]) keeps no results in memory beyond the first few:
+//! its memory does not grow with the number of cases.
 
 /// The evaluation layer, by its former path.
 pub use crate::eval::case as eval;
@@ -86,21 +89,57 @@ pub struct RunSummary {
 }
 
 impl RunSummary {
-    fn of(results: &[CaseResult], reused: usize, t0: Instant, complete: bool) -> RunSummary {
+    fn empty() -> RunSummary {
         RunSummary {
-            cases: results.len(),
-            rows: results.iter().map(|r| r.rows.len()).sum(),
-            failed_rows: results
-                .iter()
-                .flat_map(|r| &r.rows)
-                .filter(|r| r.failed())
-                .count(),
-            reused,
-            seconds: t0.elapsed().as_secs_f64(),
-            complete,
+            cases: 0,
+            rows: 0,
+            failed_rows: 0,
+            reused: 0,
+            seconds: 0.0,
+            complete: false,
         }
     }
+
+    /// Count one more case.
+    fn add(&mut self, r: &CaseResult) {
+        self.cases += 1;
+        self.rows += r.rows.len();
+        self.failed_rows += r.rows.iter().filter(|x| x.failed()).count();
+    }
 }
+
+/// Where a run's results go as they finish: one case at a time, in case order (the report's
+/// streaming writers). Called on the caller's thread, never concurrently.
+pub trait CaseSink {
+    fn case(&mut self, r: &CaseResult) -> Result<(), WriteError>;
+}
+
+/// The sink that drops every result (a shard, or a caller that only wants [`RunOutput`]).
+pub struct NoSink;
+
+impl CaseSink for NoSink {
+    fn case(&mut self, _: &CaseResult) -> Result<(), WriteError> {
+        Ok(())
+    }
+}
+
+/// Whether a run of `p` streams: more cases than `[report] list_limit`. Its [`RunOutput`] keeps
+/// only the first [`head_len`] results, and its report summarises instead of listing every row.
+pub fn streams(p: &Problem) -> bool {
+    p.cases.len() > p.report.list_limit
+}
+
+/// How many leading results a streaming run keeps (the charted cases and the listed ones).
+pub fn head_len(p: &Problem) -> usize {
+    p.report.case_charts.max(LISTED_CASES)
+}
+
+/// The cases a streaming report lists in full.
+pub const LISTED_CASES: usize = 20;
+
+/// Cases evaluated per block for each thread: a block is evaluated in parallel and then handed
+/// to the sink in order, so memory holds about this many results per thread.
+const BLOCK_PER_THREAD: usize = 128;
 
 #[derive(Serialize, Deserialize)]
 struct CaseFile {
@@ -143,9 +182,11 @@ fn manifest(
     p: &Problem,
     summary: &RunSummary,
     o: &RunOptions,
-    cases_done: &[String],
+    cases_done: usize,
 ) -> serde_json::Value {
     let tasks: Vec<String> = p.tasks.iter().map(|t| format!("{t:?}")).collect();
+    // a streaming run lists the first cases only (the problem's source resolves them all)
+    let listed = if streams(p) { LISTED_CASES } else { p.cases.len() };
     json!({
         "tool": "loopstudio",
         "version": env!("CARGO_PKG_VERSION"),
@@ -154,19 +195,20 @@ fn manifest(
         "problem_hash": text_hash(&p.source),
         "problem_source": p.source,
         "resolved": {
-            "cases": p.cases.iter().map(|c| if c.settings.is_empty() {
+            "cases": p.cases.iter().take(listed).map(|c| if c.settings.is_empty() {
                 json!({"id": c.id, "expression": c.expression, "params": c.params})
             } else {
                 json!({"id": c.id, "expression": c.expression, "params": c.params, "settings": c.settings})
             }).collect::<Vec<_>>(),
             "tasks": tasks,
+            "cases_total": p.cases.len(),
             "task_axes": p.task_axes,
             "report": p.report,
             "axes": p.axes,
         },
         "threads": o.threads,
         "shard": o.shard.map(|(k, n)| format!("{k}/{n}")),
-        "counts": {"cases": summary.cases, "rows": summary.rows, "failed_rows": summary.failed_rows, "reused_cases": summary.reused, "cases_in_this_folder": cases_done.len()},
+        "counts": {"cases": summary.cases, "rows": summary.rows, "failed_rows": summary.failed_rows, "reused_cases": summary.reused, "cases_in_this_folder": cases_done},
         "timings": {"seconds": summary.seconds},
         "complete": summary.complete,
     })
@@ -290,7 +332,7 @@ pub fn chart_curves(p: &Problem, results: &[CaseResult]) -> Vec<CaseCurves> {
 /// Whether the report draws the small multiples of the load responses (more cases than
 /// `case_charts`), so that the runner keeps the responses in the results.
 pub fn keeps_responses(p: &Problem) -> bool {
-    p.report.charts && p.cases.len() > p.report.case_charts
+    p.report.charts && p.cases.len() > p.report.case_charts && !streams(p)
 }
 
 /// What a run produced. The runner knows no sink: a complete (unsharded) run's report is written
@@ -299,7 +341,8 @@ pub fn keeps_responses(p: &Problem) -> bool {
 #[derive(Clone, Debug)]
 pub struct RunOutput {
     pub summary: RunSummary,
-    /// The selected cases' results, in case order.
+    /// The selected cases' results, in case order; of a streaming run ([`streams`]) only the
+    /// first [`head_len`] (the sink saw them all).
     pub results: Vec<CaseResult>,
     /// The curves of the charted cases (the first `case_charts` results; none for a shard).
     pub curves: Vec<CaseCurves>,
@@ -318,6 +361,16 @@ pub fn run_observed(
     p: &Problem,
     o: &RunOptions,
     observer: &dyn RunObserver,
+) -> Result<RunOutput, StudioError> {
+    run_streamed(p, o, observer, &mut NoSink)
+}
+
+/// [`run_observed`], handing every result to `sink` in case order as its block finishes.
+pub fn run_streamed(
+    p: &Problem,
+    o: &RunOptions,
+    observer: &dyn RunObserver,
+    sink: &mut dyn CaseSink,
 ) -> Result<RunOutput, StudioError> {
     let t0 = Instant::now();
     if o.threads == 0 {
@@ -348,51 +401,40 @@ pub fn run_observed(
         path: o.out.clone(),
         source,
     })?;
-    let mut have: Vec<Option<CaseResult>> = vec![None; p.cases.len()];
-    let mut reused = 0;
-    if o.resume {
-        for &i in &selected {
-            if let Some(r) = read_case(&o.out, &p.cases[i].id, &hash) {
-                have[i] = Some(r);
-                reused += 1;
-            }
-        }
-    }
-    let todo: Vec<usize> = selected
-        .iter()
-        .copied()
-        .filter(|&i| have[i].is_none())
-        .collect();
-    observer.started(todo.len());
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(o.threads)
         .build()
         .map_err(|e| StudioError::Invalid(e.to_string()))?;
-    let out = &o.out;
     install_case_panic_hook();
-    let done: Vec<Result<CaseResult, StudioError>> = pool.install(|| {
-        todo.par_iter()
-            .map(|&i| {
-                let mut r = evaluate_guarded(i, &p.cases[i], p.tasks_for(&p.cases[i]));
-                if !keeps_responses(p) {
-                    r.rows.iter_mut().for_each(|x| x.load_response = None);
-                }
-                write_case(out, &hash, &r)?;
-                observer.case_done();
-                Ok(r)
-            })
-            .collect()
-    });
-    observer.finished();
-    for r in done {
-        let r = r?;
-        let i = r.index;
-        have[i] = Some(r);
+    observer.started(selected.len());
+    let keep = if streams(p) { head_len(p) } else { usize::MAX };
+    let mut summary = RunSummary::empty();
+    let mut results = Vec::new();
+    for block in selected.chunks(BLOCK_PER_THREAD * o.threads) {
+        let done: Vec<Result<(CaseResult, bool), StudioError>> = pool.install(|| {
+            block
+                .par_iter()
+                .map(|&i| {
+                    let r = obtain_case(p, i, o, &hash);
+                    observer.case_done();
+                    r
+                })
+                .collect()
+        });
+        for r in done {
+            let (r, reused) = r?;
+            summary.add(&r);
+            summary.reused += usize::from(reused);
+            sink.case(&r)?;
+            if results.len() < keep {
+                results.push(r);
+            }
+        }
     }
-    let results: Vec<CaseResult> = selected.iter().filter_map(|&i| have[i].clone()).collect();
-    let summary = RunSummary::of(&results, reused, t0, o.shard.is_none());
-    let ids: Vec<String> = results.iter().map(|r| r.id.clone()).collect();
-    let m = manifest(p, &summary, o, &ids);
+    observer.finished();
+    summary.seconds = t0.elapsed().as_secs_f64();
+    summary.complete = o.shard.is_none();
+    let m = manifest(p, &summary, o, summary.cases);
     let report_due = o.shard.is_none();
     if !report_due {
         write_atomic(
@@ -416,10 +458,38 @@ pub fn run_observed(
     })
 }
 
+/// Case `i`'s result: its case file's when resuming and the file holds this problem's result
+/// (`true`: reused), else evaluated and written to its case file.
+fn obtain_case(
+    p: &Problem,
+    i: usize,
+    o: &RunOptions,
+    hash: &str,
+) -> Result<(CaseResult, bool), StudioError> {
+    if o.resume {
+        if let Some(r) = read_case(&o.out, &p.cases[i].id, hash) {
+            return Ok((r, true));
+        }
+    }
+    let mut r = evaluate_guarded(i, &p.cases[i], p.tasks_for(&p.cases[i]));
+    if !keeps_responses(p) {
+        r.rows.iter_mut().for_each(|x| x.load_response = None);
+    }
+    write_case(&o.out, hash, &r)?;
+    Ok((r, false))
+}
+
 /// Merge shard folders into one run identical to an unsharded one (its report is written from the
 /// output as a run's), with the problem it read from the first shard's manifest.
 pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Problem, RunOutput), StudioError> {
-    let t0 = Instant::now();
+    let p = merge_problem(dirs)?;
+    let run = merge_into(&p, dirs, out, &mut NoSink)?;
+    Ok((p, run))
+}
+
+/// The problem of shard folders: the first one's manifest's, after checking that every folder
+/// holds a shard of it.
+pub fn merge_problem(dirs: &[PathBuf]) -> Result<Problem, StudioError> {
     let first = dirs
         .first()
         .ok_or_else(|| StudioError::Invalid("merge needs at least one folder".into()))?;
@@ -456,19 +526,30 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Problem, RunOutput), Studi
             }
         }
     }
+    Ok(p)
+}
+
+/// Merge the shard folders of `p` into `out`, handing every case to `sink` in case order.
+pub fn merge_into(
+    p: &Problem,
+    dirs: &[PathBuf],
+    out: &Path,
+    sink: &mut dyn CaseSink,
+) -> Result<RunOutput, StudioError> {
+    let t0 = Instant::now();
+    let hash = text_hash(&p.source);
     if let Some(h) = manifest_hash(out) {
         if h != hash {
             clear_studio_files(out);
         }
     }
-    let mut results = Vec::new();
-    let mut missing = Vec::new();
-    for c in &p.cases {
-        match dirs.iter().find_map(|d| read_case(d, &c.id, &hash)) {
-            Some(r) => results.push(r),
-            None => missing.push(c.id.clone()),
-        }
-    }
+    // every case first (by its file; a stale file is caught when it is read), then one at a time
+    let missing: Vec<&str> = p
+        .cases
+        .iter()
+        .filter(|c| !dirs.iter().any(|d| case_path(d, &c.id).is_file()))
+        .map(|c| c.id.as_str())
+        .collect();
     if !missing.is_empty() {
         return Err(StudioError::Invalid(format!(
             "{} case(s) missing from the shard folders (e.g. {}): run the remaining shards first",
@@ -480,29 +561,46 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Problem, RunOutput), Studi
         path: out.to_path_buf(),
         source,
     })?;
-    for r in &results {
-        write_case(out, &hash, r)?;
+    let keep = if streams(p) { head_len(p) } else { usize::MAX };
+    let mut summary = RunSummary::empty();
+    let mut results = Vec::new();
+    for c in &p.cases {
+        let r = dirs
+            .iter()
+            .find_map(|d| read_case(d, &c.id, &hash))
+            .ok_or_else(|| {
+                StudioError::Invalid(format!(
+                    "case {}: its file in the shard folders is unreadable or of another problem: run its shard again",
+                    c.id
+                ))
+            })?;
+        if !dirs.iter().any(|d| d == out) {
+            write_case(out, &hash, &r)?;
+        }
+        summary.add(&r);
+        sink.case(&r)?;
+        if results.len() < keep {
+            results.push(r);
+        }
     }
-    let summary = RunSummary::of(&results, results.len(), t0, true);
+    summary.reused = summary.cases;
+    summary.seconds = t0.elapsed().as_secs_f64();
+    summary.complete = true;
     let o = RunOptions {
         out: out.to_path_buf(),
         threads: 1,
         resume: false,
         shard: None,
     };
-    let ids: Vec<String> = results.iter().map(|r| r.id.clone()).collect();
-    let manifest = manifest(&p, &summary, &o, &ids);
-    let curves = chart_curves(&p, &results);
-    Ok((
-        p,
-        RunOutput {
-            summary,
-            results,
-            curves,
-            manifest,
-            report_due: true,
-        },
-    ))
+    let manifest = manifest(p, &summary, &o, summary.cases);
+    let curves = chart_curves(p, &results);
+    Ok(RunOutput {
+        summary,
+        results,
+        curves,
+        manifest,
+        report_due: true,
+    })
 }
 
 /// The shard `(k, n)` (1-based `k`) from a `--shard` value: `K/N`, or `auto` / `auto/N` taken

@@ -21,6 +21,7 @@
 //! [report]
 //! case_charts = 12                     # per-case charts for the first K cases
 //! table = "wide"                       # normalised tuning table: "long" (default) or "wide"
+//! list_limit = 2000                   # above this many cases: stream, summarise the report
 //! ```
 
 use crate::controller::{Controller, PidForm};
@@ -197,6 +198,7 @@ struct RawReport {
     errors: Option<Spanned<RawErrors>>,
     table: Option<Spanned<String>>,
     ms_bound: Option<Spanned<f64>>,
+    list_limit: Option<Spanned<i64>>,
 }
 
 #[derive(Deserialize, Debug)]
@@ -235,7 +237,15 @@ pub struct ReportSettings {
     /// The Ms bound of the best-method map (default: the tightest `ms<=` constraint of the
     /// design tasks, else 1.4).
     pub ms_bound: f64,
+    /// Above this many cases the run streams: `cases.csv`, `cases.json` and `table-wide.csv`
+    /// still hold every row, while `summary.md`, `index.html` and the charts summarise (per
+    /// method statistics, the first cases, heat maps on a thinned grid) and the runner keeps no
+    /// results in memory (default 2000).
+    pub list_limit: usize,
 }
+
+/// The default of `[report] list_limit`.
+pub const LIST_LIMIT: usize = 2000;
 
 /// `[report] table`: `"long"` (one row per case and controller, the default) or `"wide"` (one
 /// row per sweep point, a column group per rule or method).
@@ -1589,12 +1599,23 @@ fn resolve_report(
         Some(b) => *b.get_ref(),
         None => design_ms_bound(tasks).unwrap_or(1.4),
     };
+    let list_limit = match &rr.list_limit {
+        Some(v) if *v.get_ref() < 1 => {
+            return Err(ctx.err(
+                v.span(),
+                format!("[report] list_limit = {}: expected a whole number >= 1", v.get_ref()),
+            ))
+        }
+        Some(v) => *v.get_ref() as usize,
+        None => LIST_LIMIT,
+    };
     Ok(ReportSettings {
         charts: rr.charts.unwrap_or(true),
         case_charts: rr.case_charts.unwrap_or(12),
         errors,
         table,
         ms_bound,
+        list_limit,
     })
 }
 
