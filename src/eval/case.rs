@@ -2,13 +2,12 @@
 //! of the loop, the unit load and set-point steps), into flat rows that every report sink reads.
 
 use super::task::{Case, Task};
-use crate::analysis::simulate;
 use crate::analysis::{analyze_loop, analyze_plant, StepInput};
 use crate::controller::{Controller, PidForm};
 use crate::design::optimal::{design, DesignStatus};
 use crate::design::rules::{tune, TuneOutcome};
 use crate::model::Plant;
-use crate::sim::SimSettings;
+use crate::sim::{simulate_with_verdict, SimSettings};
 use serde::{Deserialize, Serialize};
 
 /// One row: a controller on a case (or the plant alone), with every metric.
@@ -179,22 +178,29 @@ pub fn norm_model(g: &Plant) -> Option<NormModel> {
     })
 }
 
-/// About `n` points of `(t, y)`, evenly spaced in time, at 4 significant digits.
+/// About `n` points of `(t, y)`, evenly spaced in time (the samples nearest after each of
+/// `n` even instants: the step of a trace may double), at 4 significant digits, the last included.
 fn thin(t: &[f64], y: &[f64], n: usize) -> Vec<(f64, f64)> {
     let r4 = |x: f64| format!("{x:.3e}").parse().unwrap_or(x);
-    let step = (t.len() / n).max(1);
-    let mut v: Vec<(f64, f64)> = t
-        .iter()
-        .zip(y)
-        .step_by(step)
-        .map(|(a, b)| (r4(*a), r4(*b)))
-        .collect();
-    if let (Some(a), Some(b)) = (t.last(), y.last()) {
-        if t.len() > 1 && !(t.len() - 1).is_multiple_of(step) {
-            v.push((r4(*a), r4(*b)));
+    let (Some(&t0), Some(&t1)) = (t.first(), t.last()) else {
+        return Vec::new();
+    };
+    let mut v = Vec::with_capacity(n + 1);
+    let mut k = 0;
+    for j in 0..n {
+        let target = t0 + (t1 - t0) * j as f64 / n as f64;
+        while k + 1 < t.len() && t[k] < target {
+            k += 1;
+        }
+        if v.last().is_none_or(|&(_, _, i)| i != k) {
+            v.push((r4(t[k]), r4(y[k]), k));
         }
     }
-    v
+    let last = t.len() - 1;
+    if v.last().is_none_or(|&(_, _, i)| i != last) {
+        v.push((r4(t[last]), r4(y[last]), last));
+    }
+    v.into_iter().map(|(a, b, _)| (a, b)).collect()
 }
 
 fn finite(x: f64) -> Option<f64> {
@@ -205,8 +211,8 @@ fn finite(x: f64) -> Option<f64> {
     }
 }
 
-/// Measure a controller on the case's plant.
-pub fn measure(case: &Case, c: &Controller, row: &mut Row) {
+/// Measure a controller on the case's plant (`responses`: also keep the load response).
+pub fn measure(case: &Case, c: &Controller, row: &mut Row, responses: bool) {
     row.controller_spec = Some(c.to_spec());
     if let Controller::Pid(p) = c {
         if let Ok(f) = p.in_form(PidForm::Ideal) {
@@ -242,18 +248,19 @@ pub fn measure(case: &Case, c: &Controller, row: &mut Row) {
             return;
         }
     }
+    // the loop is stable (the analysis' Nyquist verdict, returned on above otherwise)
     let s = SimSettings::default();
     let rec = SimSettings {
-        record: true,
+        record: responses,
         ..Default::default()
     };
-    if let Ok(r) = simulate(c, &case.plant, StepInput::Load, &rec) {
+    if let Ok(r) = simulate_with_verdict(c, &case.plant, StepInput::Load, &rec, true) {
         row.iae_load = r.iae;
         row.ise_load = r.ise;
         row.itae_load = r.itae;
         row.load_response = r.trace.map(|tr| thin(&tr.t, &tr.y, 32));
     }
-    if let Ok(r) = simulate(c, &case.plant, StepInput::Setpoint, &s) {
+    if let Ok(r) = simulate_with_verdict(c, &case.plant, StepInput::Setpoint, &s, true) {
         row.iae_setpoint = r.iae;
         row.ise_setpoint = r.ise;
         row.overshoot = r.overshoot;
@@ -277,6 +284,13 @@ pub fn case_controllers(case: &Case, rows: &[Row]) -> Vec<(String, Controller)> 
 
 /// Evaluate all tasks on one case.
 pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
+    evaluate_case_with(index, case, tasks, true)
+}
+
+/// [`evaluate_case`]; `responses`: keep each controller row's load response (32 points, for the
+/// small-multiples chart). Without it the load step is simulated without a recorded trace,
+/// which lets the simulation lengthen its step once the response is smooth.
+pub fn evaluate_case_with(index: usize, case: &Case, tasks: &[Task], responses: bool) -> CaseResult {
     let mut rows = Vec::new();
     for task in tasks {
         if let Task::Only { cases, .. } = task {
@@ -317,7 +331,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
                         status: "ok".into(),
                         ..Default::default()
                     };
-                    measure(case, c, &mut row);
+                    measure(case, c, &mut row, responses);
                     rows.push(row);
                 }
             }
@@ -331,7 +345,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
                         status: "ok".into(),
                         ..Default::default()
                     };
-                    measure(case, c, &mut row);
+                    measure(case, c, &mut row, responses);
                     rows.push(row);
                 }
             }
@@ -345,7 +359,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
                     };
                     match tune(&case.plant, *rule, options) {
                         Ok(TuneOutcome::Tuned(t)) => {
-                            measure(case, &Controller::Pid(t.pid.clone()), &mut row)
+                            measure(case, &Controller::Pid(t.pid.clone()), &mut row, responses)
                         }
                         Ok(TuneOutcome::NotApplicable { reason, .. }) => {
                             row.status = "not-applicable".into();
@@ -375,7 +389,7 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
                         row.objective = out.objective;
                         row.constraints_ok = Some(out.constraints.iter().all(|c| c.satisfied));
                         if let Some(c) = &out.controller {
-                            measure(case, c, &mut row);
+                            measure(case, c, &mut row, responses);
                         }
                         if let Some(p) = &out.pid {
                             row.kc = Some(p.kc);

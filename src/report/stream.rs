@@ -342,3 +342,18 @@ fn write_summarised(
     )?;
     write_manifest(dir, &run.manifest)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thinning_keeps_both_ends_and_at_most_n_values() {
+        let vals: Vec<f64> = (0..317).map(|k| 0.1 * 1.01f64.powi(k)).collect();
+        let kept = thin_values(&vals, 64);
+        assert_eq!(kept.len(), 64);
+        assert!(kept.contains(&vals[0].to_bits()) && kept.contains(&vals[316].to_bits()));
+        let short = thin_values(&vals[..10], 64);
+        assert_eq!(short.len(), 10);
+    }
+}

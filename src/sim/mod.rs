@@ -151,7 +151,10 @@ pub struct SimResult {
     /// First time the output reaches 90 % of the set point (set-point steps).
     pub rise_time_90: Option<f64>,
     pub horizon: f64,
+    /// The first step (s); the step doubles once the response is smooth (see `steps`).
     pub dt: f64,
+    /// The steps taken (fewer than `horizon / dt` where the step doubled).
+    pub steps: usize,
     /// The delay was so small against the loop's other time scales that it was neglected (see
     /// [`TINY_DELAY`]).
     pub delay_neglected: bool,
@@ -477,7 +480,7 @@ impl<'a> StepPlan<'a> {
 /// Whether these settings let the step double once the loop is smooth (see
 /// `StepRun::may_double`).
 fn doubling_allowed(s: &SimSettings, limited: bool) -> bool {
-    s.dt.is_none() && s.horizon.is_none() && s.noise_std == 0.0 && !s.record && !limited
+    s.dt.is_none() && s.horizon.is_none() && s.noise_std == 0.0 && !limited
 }
 
 /// The least `q 2^m >= nd` with `8 <= q < 16` (`nd` itself below 16): steps per delay that
@@ -901,6 +904,7 @@ impl Metrics {
             rise_time_90: if stable { self.rise90 } else { None },
             horizon: horizon.t_end,
             dt,
+            steps: horizon.steps,
             delay_neglected: horizon.delay_neglected,
             trace: if s.record {
                 Some(std::mem::take(&mut self.trace))
@@ -914,6 +918,7 @@ impl Metrics {
 /// Where a run ended.
 struct EndOfRun {
     t_end: f64,
+    steps: usize,
     delay_neglected: bool,
 }
 
@@ -1079,7 +1084,7 @@ impl StepRun<'_> {
     }
 
     /// Whether the step may double: a delayed loop with the default step and horizon (no noise,
-    /// no output limits, no recorded trace), an even number of steps per delay, a doubled step below
+    /// no output limits; a recorded trace then has the doubled steps' times), an even number of steps per delay, a doubled step below
     /// `slow / MIN_STEPS_PER_SLOW`, and the controller output so smooth over the delay line
     /// that the cubic Hermite interpolant over two steps misses every sample between them by at
     /// most `DOUBLING_TOLERANCE` of the largest |u| so far. That interpolant is exactly what a
@@ -1146,7 +1151,7 @@ impl StepRun<'_> {
     fn integrate(&mut self) -> EndOfRun {
         let (sys, r_val) = (self.sys, self.r_val);
         let mut doubled: Option<Flat> = None;
-        let mut next_check = 4 * self.nd + 8;
+        let mut next_check = self.nd + 8;
         let mut t = 0.0;
         let plant: &StateSpace = self.plant;
         let (cp, dp) = (&plant.c, plant.d);
@@ -1161,7 +1166,7 @@ impl StepRun<'_> {
         let mut steps = 0usize;
         loop {
             if steps >= next_check {
-                next_check = steps + self.nd.max(8);
+                next_check = steps + (self.nd / 2).max(8);
                 if self.may_double() {
                     k = self.double_step(k);
                     doubled = Some(Flat::new(&discretize::cubic_hold(
@@ -1254,6 +1259,7 @@ impl StepRun<'_> {
         }
         EndOfRun {
             t_end,
+            steps,
             delay_neglected: false,
         }
     }
@@ -1322,5 +1328,44 @@ fn abs_integral(a: f64, b: f64, dt: f64) -> f64 {
         0.5 * dt * (a.abs() + b.abs())
     } else {
         0.5 * dt * (a * a + b * b) / (a.abs() + b.abs())
+    }
+}
+
+#[cfg(test)]
+mod doubling_tests {
+    use super::*;
+
+    #[test]
+    fn doubling_friendly_steps_halve_and_stay_within_an_eighth() {
+        for nd in 1..5000usize {
+            let m = doubling_friendly(nd);
+            assert!(m >= nd && 8 * m <= 9 * nd, "{nd} -> {m}");
+            if nd >= 16 {
+                let shift = m.trailing_zeros();
+                let q = m >> shift;
+                // halving stops at 8 <= q < 16 steps per delay (or a power of two, q = 1)
+                let halvings = m.ilog2() - 3;
+                assert!(shift >= halvings, "{nd} -> {m}");
+                assert!((8..16).contains(&(m >> halvings)), "{nd} -> {m} ({q})");
+            } else {
+                assert_eq!(m, nd);
+            }
+        }
+        assert_eq!(doubling_friendly(17), 18);
+        assert_eq!(doubling_friendly(100), 104);
+        assert_eq!(doubling_friendly(1000), 1024);
+    }
+
+    #[test]
+    fn the_peak_inside_a_step_is_the_parabola_vertex() {
+        // y = 1 - 3 (x - 0.3)^2 on x in [0, 1]: samples at 0, 1/2, 1; vertex 1 at x = 0.3
+        let y = |x: f64| 1.0 - 3.0 * (x - 0.3) * (x - 0.3);
+        let mut m = Metrics::default();
+        m.peak_inside(y(0.0), y(0.5), y(1.0));
+        assert!((m.y_max.unwrap() - 1.0).abs() < 1e-14);
+        // no interior maximum: nothing recorded
+        let mut m = Metrics::default();
+        m.peak_inside(0.0, 0.5, 1.0);
+        assert_eq!(m.y_max, None);
     }
 }

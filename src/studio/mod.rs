@@ -16,7 +16,7 @@ pub mod scenario;
 
 use crate::eval::curves::{case_curves, CaseCurves};
 use crate::files::{write_atomic, WriteError};
-use eval::{evaluate_case, CaseResult};
+use eval::{evaluate_case_with, CaseResult};
 use problem::{text_hash, Problem};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -250,10 +250,20 @@ fn install_case_panic_hook() {
 /// Evaluate one case behind a boundary: a panic inside becomes a failed row with its reason,
 /// so one bad case never stops a sweep.
 pub fn evaluate_guarded(index: usize, case: &problem::Case, tasks: &[problem::Task]) -> CaseResult {
+    evaluate_guarded_with(index, case, tasks, true)
+}
+
+/// [`evaluate_guarded`]; `responses` as in [`eval::evaluate_case_with`].
+pub fn evaluate_guarded_with(
+    index: usize,
+    case: &problem::Case,
+    tasks: &[problem::Task],
+    responses: bool,
+) -> CaseResult {
     install_case_panic_hook();
     IN_CASE.with(|c| c.set(true));
     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        evaluate_case(index, case, tasks)
+        evaluate_case_with(index, case, tasks, responses)
     }));
     IN_CASE.with(|c| c.set(false));
     match r {
@@ -471,8 +481,9 @@ fn obtain_case(
             return Ok((r, true));
         }
     }
-    let mut r = evaluate_guarded(i, &p.cases[i], p.tasks_for(&p.cases[i]));
-    if !keeps_responses(p) {
+    let responses = keeps_responses(p);
+    let mut r = evaluate_guarded_with(i, &p.cases[i], p.tasks_for(&p.cases[i]), responses);
+    if !responses {
         r.rows.iter_mut().for_each(|x| x.load_response = None);
     }
     write_case(&o.out, hash, &r)?;

@@ -19,6 +19,8 @@ mod properties;
 mod scenario;
 mod sim_reference;
 mod spec_round_trip;
+mod step_doubling;
+mod streaming;
 mod stabilisability;
 mod structure;
 mod studio;
