@@ -230,7 +230,31 @@ fn processes(c: &mut Criterion) {
     );
 }
 
+/// The studio's case throughput (issue 12 item 5): a 20 x 20 grid of
+/// `exp(-theta s)/((tau s+1)(s+1))` with analyze and the SIMC, AMIGO and ZN PID, 2 threads,
+/// case files written, no report (cases per second = 400 / time).
+fn sweeps(c: &mut Criterion) {
+    use loopstudio::studio::{problem::parse_problem, run_streamed, NoSink, Quiet, RunOptions};
+    let text = "[meta]\nname = \"bench-grid\"\n[plants]\ntemplate = \"exp(-{theta}s)/(({tau}s+1)*(s+1))\"\naxes.theta = { logspace = [0.05, 5.0, 20] }\naxes.tau = { logspace = [0.1, 10.0, 20] }\n[[tasks]]\nkind = \"analyze\"\n[[tasks]]\nkind = \"tune\"\nrules = [\"simc\", \"amigo\", \"zn-ultimate\"]\nstructure = \"pid\"\n[report]\nlist_limit = 100\n";
+    let p = parse_problem("bench-grid.toml", text).unwrap();
+    let out = std::env::temp_dir().join(format!("loopstudio-bench-grid-{}", std::process::id()));
+    let o = RunOptions {
+        out: out.clone(),
+        threads: 2,
+        resume: false,
+        shard: None,
+    };
+    let mut g = c.benchmark_group("studio");
+    g.sample_size(10);
+    g.bench_function("sweep/400-cases-analyze+simc+amigo+zn/2-threads", |b| {
+        b.iter(|| run_streamed(&p, &o, &Quiet, &mut NoSink).unwrap())
+    });
+    g.finish();
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 criterion_group!(process_benches, processes);
+criterion_group!(sweep_benches, sweeps);
 criterion_group!(kernel_benches, kernels);
 criterion_group!(mpc_benches, predictive);
 criterion_group!(ident_benches, identification);
@@ -241,5 +265,6 @@ criterion_main!(
     design_benches,
     ident_benches,
     mpc_benches,
-    process_benches
+    process_benches,
+    sweep_benches
 );
