@@ -103,14 +103,13 @@ pub(super) fn solve_ls(
     if rows.len() <= p {
         return None;
     }
-    let a = nalgebra::DMatrix::from_fn(rows.len(), p, |i, j| phi[rows[i]][j]);
+    let mut s = nalgebra::DMatrix::from_fn(rows.len(), p, |i, j| phi[rows[i]][j]);
     let b = nalgebra::DVector::from_fn(rows.len(), |i, _| r[rows[i]]);
-    let norms: Vec<f64> = (0..p).map(|j| a.column(j).norm().max(1e-300)).collect();
-    let mut s = a.clone();
+    let norms: Vec<f64> = (0..p).map(|j| s.column(j).norm().max(1e-300)).collect();
     for (j, nj) in norms.iter().enumerate() {
         s.column_mut(j).scale_mut(1.0 / nj);
     }
-    let qr = s.clone().qr();
+    let qr = s.qr();
     let rmat = qr.r();
     let diag: Vec<f64> = (0..p).map(|j| rmat[(j, j)].abs()).collect();
     let cond = diag.iter().copied().fold(0.0, f64::max)

@@ -140,6 +140,11 @@ pub(super) fn build_rows(
     let sgn = |k: usize| if k % 2 == 0 { 1.0 } else { -1.0 };
     let mut phi = Vec::with_capacity(w.t0.len());
     let mut r = Vec::with_capacity(w.t0.len());
+    // the exact input transform of a piecewise-constant u telescopes over the switches:
+    // sum_pieces level (F(b) - F(a)) = level_end F(1) - level_start F(0)
+    //                                  + sum_switches (level_before - level_after) F(s_k)
+    let ends: Vec<(f64, f64)> = (0..=m).map(|j| (w.ks[j].eval(0.0), w.ks[j].eval(1.0))).collect();
+    let mut acc = vec![0.0; m + 1];
     // the switch index advances with the windows
     let mut first_sw = 0usize;
     for (q, &t0) in w.t0.iter().enumerate() {
@@ -147,9 +152,8 @@ pub(super) fn build_rows(
         while first_sw < x.switches.len() && x.switches[first_sw].0 <= ws {
             first_sw += 1;
         }
-        // pieces of u on [ws, we]: the level before the first switch inside, then each switch
-        let mut pieces: Vec<(f64, f64, f64)> = Vec::with_capacity(8);
-        let mut level = if first_sw == 0 {
+        // the level of u at the window's start, then each switch inside the window
+        let start_level = if first_sw == 0 {
             if ws >= x.switches[0].0 {
                 x.switches[0].1
             } else {
@@ -158,30 +162,27 @@ pub(super) fn build_rows(
         } else {
             x.switches[first_sw - 1].1
         };
-        let mut from = ws;
+        acc.iter_mut().for_each(|a| *a = 0.0);
+        let mut level = start_level;
         let mut k = first_sw;
         while k < x.switches.len() && x.switches[k].0 < we {
-            let ts = x.switches[k].0;
-            if ts > from {
-                pieces.push((from, ts, level));
+            let (ts, next) = x.switches[k];
+            let jump = level - next;
+            if jump != 0.0 {
+                let sk = (ts.max(ws) - ws) / l;
+                for (a, f) in acc.iter_mut().zip(&w.ks) {
+                    *a += jump * f.eval(sk);
+                }
             }
-            level = x.switches[k].1;
-            from = ts.max(from);
+            level = next;
             k += 1;
         }
-        pieces.push((from, we, level));
         let mut row = Vec::with_capacity(nn + m + 1);
         for i in usize::from(integrator || drop_a0)..nn {
             row.push(-sgn(i) * w.y[q][i]);
         }
-        for j in 0..=m {
-            let f = &w.ks[j];
-            let mut acc = 0.0;
-            for &(a, b, lv) in &pieces {
-                if lv != 0.0 {
-                    acc += lv * (f.eval((b - ws) / l) - f.eval((a - ws) / l));
-                }
-            }
+        for (j, (&a, &(f0, f1))) in acc.iter().zip(&ends).enumerate() {
+            let acc = a + level * f1 - start_level * f0;
             if inner_gain != 0.0 {
                 // the plant input K (v - y): the relay part exact, the delayed output by quadrature
                 let yd = delayed_output(x, &w.ks[j + 1], ws, l) * l.powi(-(j as i32));
