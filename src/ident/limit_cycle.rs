@@ -249,3 +249,349 @@ pub fn oscillation_figures(x: &Experiment) -> Result<RelayFigures, IdentError> {
         ultimate_gain_corrected: 8.0 * kq * amplitude / (3.0 * std::f64::consts::PI),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    /// A relay record by construction: `n_per` samples a period `p` (`dt = p/n_per`, `periods`
+    /// periods), the relay between `lo` and `hi` switching up at `t_up + k p` and down `duty p`
+    /// later, u held between the samples, `y = mean + amp cos(2 pi (t - t_up)/p - phase)`.
+    /// With `on_grid` the instants are samples (`t_up = 7 dt`, a relay deciding at the samples),
+    /// otherwise `t_up = 7.37 dt`. The figures' references: the period `p`, the amplitude `amp`,
+    /// the mean input over whole periods `hi duty + lo (1 - duty)` and the mean output `mean`
+    /// (a cosine sums to 0 over `n_per` evenly spaced samples of a period).
+    struct Relay {
+        lo: f64,
+        hi: f64,
+        duty: f64,
+        p: f64,
+        amp: f64,
+        mean: f64,
+        phase: f64,
+        n_per: usize,
+        periods: usize,
+        on_grid: bool,
+    }
+
+    const RELAY: Relay = Relay {
+        lo: -1.0,
+        hi: 1.0,
+        duty: 0.5,
+        p: 10.0,
+        amp: 0.4,
+        mean: 0.0,
+        phase: 1.0,
+        n_per: 200,
+        periods: 6,
+        on_grid: false,
+    };
+
+    fn relay_record(r: &Relay, hysteresis: Option<f64>) -> Experiment {
+        let dt = r.p / r.n_per as f64;
+        let n = r.n_per * r.periods + 1;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * dt).collect();
+        let (up0, dn0) = (7.0, 7.0 + r.duty * r.n_per as f64);
+        let mut switches = vec![(0.0, r.lo)];
+        for k in 0..r.periods {
+            for (off, level) in [(up0, r.hi), (dn0, r.lo)] {
+                let i = off + (k * r.n_per) as f64;
+                let ts = if r.on_grid {
+                    t.get(i as usize).copied()
+                } else {
+                    Some((i + 0.37) * dt).filter(|x| *x < t[n - 1])
+                };
+                if let Some(ts) = ts {
+                    switches.push((ts, level));
+                }
+            }
+        }
+        let t_up = switches[1].0;
+        let level = |x: f64| {
+            switches
+                .iter()
+                .rev()
+                .find(|s| s.0 <= x)
+                .map_or(0.0, |s| s.1)
+        };
+        let u = t.iter().map(|x| level(*x)).collect();
+        let y = t
+            .iter()
+            .map(|x| r.mean + r.amp * (2.0 * PI * (x - t_up) / r.p - r.phase).cos())
+            .collect();
+        Experiment {
+            t,
+            u,
+            y,
+            switches,
+            dt,
+            hysteresis,
+            square: None,
+        }
+    }
+
+    fn close(got: f64, want: f64, rel: f64) -> bool {
+        (got - want).abs() <= rel * want.abs()
+    }
+
+    /// The symmetric relay: the period 10 (from the instants), the amplitude 0.4 (the vertex of
+    /// the parabola through the samples around the peak, within 1e-7; the largest sample is
+    /// 2.5e-4 below), the describing-function gain 4h/(pi a), no static gain, not integrating.
+    #[test]
+    fn relay_figures_of_a_symmetric_relay() {
+        for on_grid in [false, true] {
+            let r = Relay { on_grid, ..RELAY };
+            let f = relay_figures(&relay_record(&r, None)).unwrap();
+            assert!(close(f.period, 10.0, 1e-12), "{f:?}");
+            assert!(close(f.ultimate_frequency, 0.2 * PI, 1e-12), "{f:?}");
+            assert!(close(f.amplitude, 0.4, 1e-7), "{f:?}");
+            assert!(close(f.ultimate_gain, 4.0 / (PI * 0.4), 1e-7), "{f:?}");
+            assert_eq!(f.ultimate_gain_corrected, f.ultimate_gain);
+            assert_eq!((f.relay_amplitude, f.relay_bias), (1.0, 0.0));
+            assert_eq!((f.static_gain, f.integrating), (None, false));
+            assert_eq!(f.point_phase_deg, -180.0);
+            assert_eq!(f.cycles, 5);
+        }
+        // the peak between two samples: the largest sample alone is off by 1 - cos(pi/200)
+        let r = Relay {
+            phase: 1.0 + PI / 200.0,
+            ..RELAY
+        };
+        let f = relay_figures(&relay_record(&r, None)).unwrap();
+        assert!(close(f.amplitude, 0.4, 1e-7), "{f:?}");
+    }
+
+    /// The biased relay (0.2 to 1.6, 40 % of the period high: mean input 0.76, bias 0.9, h 0.7)
+    /// and an output mean 1.52: the static gain 2, from the exact mean of the held input over
+    /// the last three periods (the samples' mean differs by up to dt/p (hi - lo)) and the mean of
+    /// the output samples. With hysteresis 0.1 the point's phase is -180 + asin(0.1/0.4) deg and
+    /// the corrected gain 4h/(pi sqrt(0.4^2 - 0.1^2)). Two relay cycles are enough (three upward
+    /// switchings), one is not; one level is not a relay.
+    #[test]
+    fn relay_figures_of_a_biased_relay_with_hysteresis() {
+        for on_grid in [false, true] {
+            let r = Relay {
+                lo: 0.2,
+                hi: 1.6,
+                duty: 0.4,
+                mean: 1.52,
+                on_grid,
+                ..RELAY
+            };
+            let f = relay_figures(&relay_record(&r, Some(0.1))).unwrap();
+            assert!(close(f.static_gain.unwrap(), 2.0, 1e-12), "{f:?}");
+            assert!(!f.integrating);
+            assert!(close(f.relay_amplitude, 0.7, 1e-15) && close(f.relay_bias, 0.9, 1e-15));
+            assert!(close(f.amplitude, 0.4, 1e-7), "{f:?}");
+            assert!(close(f.ultimate_gain, 2.8 / (PI * 0.4), 1e-7), "{f:?}");
+            let phase = -180.0 + 0.25f64.asin() * 180.0 / PI;
+            assert!((f.point_phase_deg - phase).abs() < 1e-5, "{f:?}");
+            let kc = 2.8 / (PI * 0.15f64.sqrt());
+            assert!(close(f.ultimate_gain_corrected, kc, 1e-7), "{f:?}");
+        }
+        for (periods, ok) in [(3, true), (2, false)] {
+            let r = Relay { periods, ..RELAY };
+            let f = relay_figures(&relay_record(&r, None));
+            assert_eq!(f.is_ok(), ok, "{periods}");
+            if let Ok(f) = f {
+                assert_eq!(f.cycles, 2);
+                assert!(close(f.period, 10.0, 1e-12), "{f:?}");
+            }
+        }
+        let mut x = relay_record(&RELAY, None);
+        for s in &mut x.switches {
+            s.1 = 1.0;
+        }
+        assert!(matches!(relay_figures(&x), Err(IdentError::Data(_))));
+    }
+
+    /// The integrating test `|mean u| < 1e-3 h` and `|mean y| > 0.05 std y`: a symmetric relay
+    /// (mean input 0) and the output's mean just above or below 0.05 of its standard deviation,
+    /// `amp/sqrt 2` for a cosine over whole periods; a relay biased by 2e-3 h is not integrating
+    /// (and has a static gain), one biased by 5e-4 h is (and has none).
+    #[test]
+    fn relay_figures_tell_an_integrating_plant() {
+        let edge = 0.05 * 0.4 / 2f64.sqrt();
+        for (mean, integrating) in [(1.01 * edge, true), (0.99 * edge, false), (0.3, true)] {
+            let r = Relay { mean, ..RELAY };
+            let f = relay_figures(&relay_record(&r, None)).unwrap();
+            assert_eq!(f.integrating, integrating, "{mean}");
+            assert_eq!(f.static_gain, None);
+        }
+        // h = 2, the levels -2 + 2b and 2 + 2b half the period each: mean input 2b = b h
+        for (b, integrating) in [(2e-3, false), (5e-4, true)] {
+            let r = Relay {
+                lo: -2.0 + 2.0 * b,
+                hi: 2.0 + 2.0 * b,
+                mean: 0.3,
+                ..RELAY
+            };
+            let f = relay_figures(&relay_record(&r, None)).unwrap();
+            assert_eq!(f.integrating, integrating, "{b}");
+            match f.static_gain {
+                Some(k) => assert!(!integrating && close(k, 0.3 / (2.0 * b), 1e-9), "{k}"),
+                None => assert!(integrating),
+            }
+        }
+    }
+
+    /// The phase crossing of `e^(-theta s)/(tau s + 1)`: `atan(w tau) + w theta = pi`, bisected.
+    fn fopdt_crossing(tau: f64, theta: f64) -> f64 {
+        let (mut a, mut b) = (0.0, PI / theta);
+        for _ in 0..200 {
+            let m = 0.5 * (a + b);
+            if (m * tau).atan() + m * theta > PI {
+                b = m;
+            } else {
+                a = m;
+            }
+        }
+        0.5 * (a + b)
+    }
+
+    /// Luyben's ATV inverts the ultimate point of an FOPDT: from the crossing `w_u` of
+    /// 2 e^(-0.5 s)/(3 s + 1) and its critical gain `sqrt(1 + (3 w_u)^2)/2`, with the gain 2 (or
+    /// -2), it gives back tau = 3 and theta = 0.5; |k| ku <= 1 gives none.
+    #[test]
+    fn atv_fopdt_inverts_the_ultimate_point() {
+        let wu = fopdt_crossing(3.0, 0.5);
+        let ku = (1.0 + 9.0 * wu * wu).sqrt() / 2.0;
+        let f = |ku: f64| RelayFigures {
+            amplitude: 1.0,
+            period: 2.0 * PI / wu,
+            ultimate_frequency: wu,
+            ultimate_gain: ku,
+            static_gain: None,
+            integrating: false,
+            relay_amplitude: 1.0,
+            relay_bias: 0.0,
+            cycles: 3,
+            point_phase_deg: -180.0,
+            ultimate_gain_corrected: ku,
+        };
+        for k in [2.0, -2.0] {
+            let g = atv_fopdt(k, &f(ku)).unwrap();
+            let want = Plant::fopdt(k, 3.0, 0.5).unwrap();
+            assert!(close(g.delay, 0.5, 1e-9), "{g:?}");
+            assert_eq!(g.tf.num.coeffs(), want.tf.num.coeffs());
+            assert!(
+                close(g.tf.den.coeff(1), 3.0, 1e-9) && g.tf.den.coeff(0) == 1.0,
+                "{g:?}"
+            );
+        }
+        assert!(atv_fopdt(2.0, &f(0.49)).is_none());
+        assert!(atv_fopdt(0.5, &f(2.0)).is_none());
+        assert!(atv_fopdt(0.5, &f(2.2)).is_some());
+    }
+
+    /// `y/u` at the end of a settled record: 2 (1 - e^(-t)) for a unit input over 20 s ends at
+    /// 2 (1 - e^-20), its last tenth within 2 (e^-18 - e^-20) of it; a record still moving by
+    /// more than 1 % of y in its last tenth, a zero end or input, fewer than 10 samples or
+    /// columns of different lengths give none (10 samples: the last one is the last tenth).
+    #[test]
+    fn static_point_is_the_ratio_at_a_settled_end() {
+        let t: Vec<f64> = (0..=200).map(|i| 0.1 * f64::from(i)).collect();
+        let u = vec![1.0; t.len()];
+        let y: Vec<f64> = t.iter().map(|t| 2.0 * (1.0 - (-t).exp())).collect();
+        let g = static_point(&u, &y).unwrap();
+        assert!(close(g, 2.0 * (1.0 - (-20f64).exp()), 1e-15), "{g}");
+        let u2: Vec<f64> = u.iter().map(|x| 0.5 * x).collect();
+        assert!(close(
+            static_point(&u2, &y).unwrap(),
+            4.0 * (1.0 - (-20f64).exp()),
+            1e-15
+        ));
+        // 1 - e^(-t/8) moves by e^-2.25 - e^-2.5 = 0.023 over 18..20 s, 2.5 % of its end
+        let slow: Vec<f64> = t.iter().map(|t| 1.0 - (-t / 8.0).exp()).collect();
+        assert_eq!(static_point(&u, &slow), None);
+        let zero: Vec<f64> = t.iter().map(|t| (-t).exp() - (-20f64).exp()).collect();
+        assert_eq!(static_point(&u, &zero), None);
+        let mut u0 = u.clone();
+        u0[200] = 0.0;
+        assert_eq!(static_point(&u0, &y), None);
+        assert_eq!(static_point(&u[..9], &y[..9]), None);
+        assert_eq!(
+            static_point(&u[..10], &y[..10]),
+            Some(2.0 * (1.0 - (-0.9f64).exp()))
+        );
+        assert_eq!(static_point(&u[..100], &y), None);
+    }
+
+    /// A square-element record by construction: the input held at `levels[j]` for the j-th
+    /// third of each period 12 (240 samples a period, 8 periods), `y = mean + amp cos(2 pi t/12)`
+    /// (so the extremes are samples). References: the period 12 (the output's upward crossings
+    /// of its mean repeat every 240 samples), the amplitude `amp`, the mean input over whole
+    /// periods (the levels' mean) and the mean output `mean`.
+    fn square_record(levels: [f64; 3], amp: f64, mean: f64, kq: Option<f64>) -> Experiment {
+        let (n_per, p) = (240, 12.0);
+        let dt = p / n_per as f64;
+        let n = 8 * n_per + 1;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * dt).collect();
+        let u: Vec<f64> = (0..n).map(|i| levels[(i % n_per) / 80]).collect();
+        let y = t
+            .iter()
+            .map(|x| mean + amp * (2.0 * PI * x / p).cos())
+            .collect();
+        let mut switches = vec![(t[0], u[0])];
+        switches.extend((1..n).filter(|&i| u[i] != u[i - 1]).map(|i| (t[i], u[i])));
+        let square = kq.map(|kq| super::super::experiment::SquareParams {
+            kq,
+            bias: 0.2,
+            umax: 50.0,
+            kick: 0.0,
+            kick_time: 0.0,
+        });
+        Experiment {
+            t,
+            u,
+            y,
+            switches,
+            dt,
+            hysteresis: None,
+            square,
+        }
+    }
+
+    /// The square element's figures: period 12, amplitude 0.8, static gain 1.5/1.0 (levels 0.5,
+    /// 1, 1.5) or none (levels -1, 0, 1: mean input 0), and the describing-function gain
+    /// `8 kq a/(3 pi)` (NaN without kq); a record whose output does not oscillate is refused, and
+    /// one that settled names its static point.
+    #[test]
+    fn oscillation_figures_of_a_square_element_record() {
+        let x = square_record([0.5, 1.0, 1.5], 0.8, 1.5, Some(0.7));
+        assert!(x.held_input());
+        let f = relay_figures(&x).unwrap();
+        assert!(close(f.period, 12.0, 1e-12), "{f:?}");
+        assert!(close(f.ultimate_frequency, PI / 6.0, 1e-12), "{f:?}");
+        assert!(close(f.amplitude, 0.8, 1e-12), "{f:?}");
+        assert!(close(f.static_gain.unwrap(), 1.5, 1e-12), "{f:?}");
+        let kd = 8.0 * 0.7 * 0.8 / (3.0 * PI);
+        assert!(close(f.ultimate_gain, kd, 1e-12) && f.ultimate_gain_corrected == f.ultimate_gain);
+        assert_eq!(
+            (f.relay_bias, f.point_phase_deg, f.integrating),
+            (0.2, -180.0, false)
+        );
+        assert!(f.relay_amplitude.is_nan());
+        // the crossings in the second half (t > 48): at 3, 15, .. 87 s, the last four periods
+        assert_eq!(f.cycles, 3);
+        let f = oscillation_figures(&square_record([-1.0, 0.0, 1.0], 0.8, 1.5, None)).unwrap();
+        assert_eq!(f.static_gain, None);
+        assert!(f.ultimate_gain.is_nan() && f.relay_bias.is_nan());
+        let mut x = square_record([0.5, 1.0, 1.5], 0.8, 1.5, None);
+        // flat at 0 from the middle on (no static point: y/u = 0)
+        let half = x.y.len() / 2;
+        for y in &mut x.y[half..] {
+            *y = 0.0;
+        }
+        let e = oscillation_figures(&x).unwrap_err().to_string();
+        assert!(
+            e.contains("does not oscillate") && !e.contains("static point"),
+            "{e}"
+        );
+        x.u = vec![0.5; x.t.len()];
+        x.y = x.t.iter().map(|t| 2.0 * (1.0 - (-t).exp())).collect();
+        let e = oscillation_figures(&x).unwrap_err().to_string();
+        assert!(e.contains("y/u = 4.000000"), "{e}");
+    }
+}
