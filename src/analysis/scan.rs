@@ -567,7 +567,9 @@ mod tests {
     /// the fastest root (or 1/theta), doubled until |L| < 0.5 (100/(s+1): 100/sqrt(1 + w^2) <
     /// 0.5) or, for a biproper loop with |L(j inf)| < 1, until |L| is within 1e-3 (1 - |L(j inf)|)
     /// of it ((0.5s+2)/(s+1): |L|^2 = (4 + w^2/4)/(1 + w^2)); with |L(j inf)| = 2 and no delay it
-    /// is doubled the 60 times of the bound, with a delay (a neutral loop) not at all. It holds
+    /// is doubled the 60 times of the bound (also with |L(j inf)| = 1: (s+2)/(s+1) comes within
+    /// 1e-12 of 1 only at 1.2e6 rad/s, which is not a stop), with a delay (a neutral loop) not
+    /// at all; the start of 1e-40/s is at the bound of 30 decades lower, 1e-34. It holds
     /// the log points, 16 a decade, and no cell that the doc's test would split.
     #[test]
     fn scan_grid_spans_the_slowest_root_to_the_tail() {
@@ -590,6 +592,8 @@ mod tests {
             ("(2s+1)/(s+1)", 5e-5, 10.0 * 2f64.powi(60)),
             ("(2s+1)exp(-s)/(s+1)", 5e-5, 10.0),
             ("2e-6/s", 1e-8, 10.0),
+            ("1e-40/s", 1e-34, 10.0),
+            ("(s+2)/(s+1)", 1e-4, 20.0 * 2f64.powi(60)),
         ];
         assert_eq!((cases[4].2, cases[5].2), (320.0, 160.0));
         for (expr, w_lo, w_tail) in cases {
@@ -676,6 +680,19 @@ mod tests {
                 0.5 * (a + b)
             })
             .collect()
+    }
+
+    /// 1e-40/s has |L| = 1e-6 where its grid starts (1e-34 rad/s, the bound): `1 + L` turns by
+    /// about 1e-6 rad on the scan, against the -pi of the indentation (for |L| >> 1), so the
+    /// count is half an encirclement, refused.
+    #[test]
+    fn closed_loop_rhp_refuses_a_half_encirclement() {
+        match scan(&open("1e-40/s"), 0.01).unwrap().closed_loop_rhp(0.0) {
+            Err(AnalysisError::Inconclusive { value }) => {
+                assert!((value - 0.5).abs() < 1e-3, "{value}")
+            }
+            other => panic!("{other:?}"),
+        }
     }
 
     /// Delayed loops: `k e^(-theta s)/(tau s + 1)` has `2 #{m : |L(j w_m)| > 1}` closed-loop RHP

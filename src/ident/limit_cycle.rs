@@ -259,7 +259,8 @@ mod tests {
     /// periods), the relay between `lo` and `hi` switching up at `t_up + k p` and down `duty p`
     /// later, u held between the samples, `y = mean + amp cos(2 pi (t - t_up)/p - phase)`.
     /// With `on_grid` the instants are samples (`t_up = 7 dt`, a relay deciding at the samples),
-    /// otherwise `t_up = 7.37 dt`. The figures' references: the period `p`, the amplitude `amp`,
+    /// otherwise `t_up = 7.37 dt`; with `decay` the amplitude is `amp (1 + decay e^(-t/15))`.
+    /// The figures' references: the period `p`, the amplitude `amp` (without decay),
     /// the mean input over whole periods `hi duty + lo (1 - duty)` and the mean output `mean`
     /// (a cosine sums to 0 over `n_per` evenly spaced samples of a period).
     struct Relay {
@@ -273,6 +274,14 @@ mod tests {
         n_per: usize,
         periods: usize,
         on_grid: bool,
+        decay: f64,
+    }
+
+    impl Relay {
+        fn y(&self, t_up: f64, t: f64) -> f64 {
+            let amp = self.amp * (1.0 + self.decay * (-t / 15.0).exp());
+            self.mean + amp * (2.0 * PI * (t - t_up) / self.p - self.phase).cos()
+        }
     }
 
     const RELAY: Relay = Relay {
@@ -286,6 +295,7 @@ mod tests {
         n_per: 200,
         periods: 6,
         on_grid: false,
+        decay: 0.0,
     };
 
     fn relay_record(r: &Relay, hysteresis: Option<f64>) -> Experiment {
@@ -316,10 +326,7 @@ mod tests {
                 .map_or(0.0, |s| s.1)
         };
         let u = t.iter().map(|x| level(*x)).collect();
-        let y = t
-            .iter()
-            .map(|x| r.mean + r.amp * (2.0 * PI * (x - t_up) / r.p - r.phase).cos())
-            .collect();
+        let y = t.iter().map(|x| r.y(t_up, *x)).collect();
         Experiment {
             t,
             u,
@@ -360,6 +367,31 @@ mod tests {
         };
         let f = relay_figures(&relay_record(&r, None)).unwrap();
         assert!(close(f.amplitude, 0.4, 1e-7), "{f:?}");
+        // a decaying amplitude: half the peak-to-peak over the last period (between the last
+        // two upward switchings), against 1e5 points of y there
+        for on_grid in [false, true] {
+            let r = Relay {
+                decay: 0.5,
+                on_grid,
+                ..RELAY
+            };
+            let x = relay_record(&r, None);
+            let ups: Vec<f64> = x
+                .switches
+                .iter()
+                .filter(|s| s.1 == 1.0)
+                .map(|s| s.0)
+                .collect();
+            let (t0, t1) = (ups[ups.len() - 2], ups[ups.len() - 1]);
+            let ys: Vec<f64> = (0..100_000)
+                .map(|i| r.y(ups[0], t0 + (t1 - t0) * f64::from(i) / 1e5))
+                .collect();
+            let hi = ys.iter().fold(f64::NEG_INFINITY, |a, &y| a.max(y));
+            let lo = ys.iter().fold(f64::INFINITY, |a, &y| a.min(y));
+            let f = relay_figures(&x).unwrap();
+            assert!(close(f.amplitude, 0.5 * (hi - lo), 1e-7), "{f:?} {hi} {lo}");
+            assert!(0.5 * (hi - lo) > 0.401, "{hi} {lo}");
+        }
     }
 
     /// The biased relay (0.2 to 1.6, 40 % of the period high: mean input 0.76, bias 0.9, h 0.7)
