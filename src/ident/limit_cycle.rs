@@ -259,7 +259,8 @@ mod tests {
     /// periods), the relay between `lo` and `hi` switching up at `t_up + k p` and down `duty p`
     /// later, u held between the samples, `y = mean + amp cos(2 pi (t - t_up)/p - phase)`.
     /// With `on_grid` the instants are samples (`t_up = 7 dt`, a relay deciding at the samples),
-    /// otherwise `t_up = 7.37 dt`; with `decay` the amplitude is `amp (1 + decay e^(-t/15))`.
+    /// otherwise `t_up = 7.37 dt`; with `decay` the amplitude is `amp (1 + decay e^(-t/15))`,
+    /// `drift t` is added to y.
     /// The figures' references: the period `p`, the amplitude `amp` (without decay),
     /// the mean input over whole periods `hi duty + lo (1 - duty)` and the mean output `mean`
     /// (a cosine sums to 0 over `n_per` evenly spaced samples of a period).
@@ -275,12 +276,13 @@ mod tests {
         periods: usize,
         on_grid: bool,
         decay: f64,
+        drift: f64,
     }
 
     impl Relay {
         fn y(&self, t_up: f64, t: f64) -> f64 {
             let amp = self.amp * (1.0 + self.decay * (-t / 15.0).exp());
-            self.mean + amp * (2.0 * PI * (t - t_up) / self.p - self.phase).cos()
+            self.mean + self.drift * t + amp * (2.0 * PI * (t - t_up) / self.p - self.phase).cos()
         }
     }
 
@@ -296,6 +298,7 @@ mod tests {
         periods: 6,
         on_grid: false,
         decay: 0.0,
+        drift: 0.0,
     };
 
     fn relay_record(r: &Relay, hysteresis: Option<f64>) -> Experiment {
@@ -537,8 +540,13 @@ mod tests {
         // 1 - e^(-t/8) moves by e^-2.25 - e^-2.5 = 0.023 over 18..20 s, 2.5 % of its end
         let slow: Vec<f64> = t.iter().map(|t| 1.0 - (-t / 8.0).exp()).collect();
         assert_eq!(static_point(&u, &slow), None);
-        let zero: Vec<f64> = t.iter().map(|t| (-t).exp() - (-20f64).exp()).collect();
+        // exactly 0 from 10 s on: flat, but no ratio
+        let zero: Vec<f64> = t.iter().map(|t| (10.0 - t).max(0.0)).collect();
         assert_eq!(static_point(&u, &zero), None);
+        // 0.5 (1 - e^(-t/6)) moves by 0.5 (e^-3 - e^(-10/3)) = 7.0e-3 over 18..20 s: above 1 %
+        // of its end 0.48 (below 1 % of its inverse)
+        let half: Vec<f64> = t.iter().map(|t| 0.5 * (1.0 - (-t / 6.0).exp())).collect();
+        assert_eq!(static_point(&u, &half), None);
         let mut u0 = u.clone();
         u0[200] = 0.0;
         assert_eq!(static_point(&u0, &y), None);
@@ -550,24 +558,56 @@ mod tests {
         assert_eq!(static_point(&u[..100], &y), None);
     }
 
-    /// A square-element record by construction: the input held at `levels[j]` for the j-th
-    /// third of each period 12 (240 samples a period, 8 periods), `y = mean + amp cos(2 pi t/12)`
-    /// (so the extremes are samples). References: the period 12 (the output's upward crossings
-    /// of its mean repeat every 240 samples), the amplitude `amp`, the mean input over whole
-    /// periods (the levels' mean) and the mean output `mean`.
-    fn square_record(levels: [f64; 3], amp: f64, mean: f64, kq: Option<f64>) -> Experiment {
-        let (n_per, p) = (240, 12.0);
-        let dt = p / n_per as f64;
-        let n = 8 * n_per + 1;
+    /// A square-element record by construction: the input held at `levels[j]` for the j-th third
+    /// of each period `p` (the first two times `1 + growth q` in the q-th period) (`n_per` samples a period), `y = mean + amp cos(2 pi
+    /// t/p)`, `periods` periods. With `n_per = 240`, `p = 12` the extremes are samples and the
+    /// output's upward crossings of its mean (at 0.75 p, where the input is at its third level)
+    /// repeat every 240 samples. References: the period `p`, the amplitude `amp`, the mean input
+    /// over whole periods and the mean output `mean`.
+    #[derive(Clone, Copy)]
+    struct Square {
+        levels: [f64; 3],
+        growth: f64,
+        amp: f64,
+        mean: f64,
+        kq: Option<f64>,
+        p: f64,
+        n_per: f64,
+        periods: usize,
+    }
+
+    const SQUARE: Square = Square {
+        levels: [0.5, 1.0, 1.5],
+        growth: 0.0,
+        amp: 0.8,
+        mean: 1.5,
+        kq: Some(0.7),
+        p: 12.0,
+        n_per: 240.0,
+        periods: 8,
+    };
+
+    fn square_record(q: &Square) -> Experiment {
+        let dt = q.p / q.n_per;
+        let n = (q.periods as f64 * q.n_per) as usize + 1;
         let t: Vec<f64> = (0..n).map(|i| i as f64 * dt).collect();
-        let u: Vec<f64> = (0..n).map(|i| levels[(i % n_per) / 80]).collect();
+        let u: Vec<f64> = t
+            .iter()
+            .map(|x| {
+                // the level changes at the sample on a third of the period (1e-9 for rounding)
+                let per = (x / q.p + 1e-9).floor();
+                let third = ((x / q.p + 1e-9 - per) * 3.0) as usize;
+                let g = if third < 2 { 1.0 + q.growth * per } else { 1.0 };
+                q.levels[third.min(2)] * g
+            })
+            .collect();
         let y = t
             .iter()
-            .map(|x| mean + amp * (2.0 * PI * x / p).cos())
+            .map(|x| q.mean + q.amp * (2.0 * PI * x / q.p).cos())
             .collect();
         let mut switches = vec![(t[0], u[0])];
         switches.extend((1..n).filter(|&i| u[i] != u[i - 1]).map(|i| (t[i], u[i])));
-        let square = kq.map(|kq| super::super::experiment::SquareParams {
+        let square = q.kq.map(|kq| super::super::experiment::SquareParams {
             kq,
             bias: 0.2,
             umax: 50.0,
@@ -591,7 +631,7 @@ mod tests {
     /// one that settled names its static point.
     #[test]
     fn oscillation_figures_of_a_square_element_record() {
-        let x = square_record([0.5, 1.0, 1.5], 0.8, 1.5, Some(0.7));
+        let x = square_record(&SQUARE);
         assert!(x.held_input());
         let f = relay_figures(&x).unwrap();
         assert!(close(f.period, 12.0, 1e-12), "{f:?}");
@@ -607,10 +647,15 @@ mod tests {
         assert!(f.relay_amplitude.is_nan());
         // the crossings in the second half (t > 48): at 3, 15, .. 87 s, the last four periods
         assert_eq!(f.cycles, 3);
-        let f = oscillation_figures(&square_record([-1.0, 0.0, 1.0], 0.8, 1.5, None)).unwrap();
+        let q = Square {
+            levels: [-1.0, 0.0, 1.0],
+            kq: None,
+            ..SQUARE
+        };
+        let f = oscillation_figures(&square_record(&q)).unwrap();
         assert_eq!(f.static_gain, None);
         assert!(f.ultimate_gain.is_nan() && f.relay_bias.is_nan());
-        let mut x = square_record([0.5, 1.0, 1.5], 0.8, 1.5, None);
+        let mut x = square_record(&SQUARE);
         // flat at 0 from the middle on (no static point: y/u = 0)
         let half = x.y.len() / 2;
         for y in &mut x.y[half..] {
@@ -625,5 +670,112 @@ mod tests {
         x.y = x.t.iter().map(|t| 2.0 * (1.0 - (-t).exp())).collect();
         let e = oscillation_figures(&x).unwrap_err().to_string();
         assert!(e.contains("y/u = 4.000000"), "{e}");
+    }
+
+    /// The static gain's window is the last three periods: with y drifting by 1e-3 t the mean
+    /// output there is `mean + 1e-3 avg(t_i)` over the samples between the third-last and the
+    /// last upward switching. A relay symmetric to 1e-10 h with an uneven duty (mean input 0.2)
+    /// has no static gain; one biased by 2e-3 h with h = 0.5 (mean input 1e-3, output mean
+    /// 4e-3) has 4.
+    #[test]
+    fn relay_static_gain_over_the_last_three_periods() {
+        for on_grid in [false, true] {
+            let r = Relay {
+                lo: 0.2,
+                hi: 1.6,
+                duty: 0.4,
+                mean: 1.52,
+                drift: 1e-3,
+                on_grid,
+                ..RELAY
+            };
+            let x = relay_record(&r, None);
+            let ups: Vec<f64> = x
+                .switches
+                .iter()
+                .filter(|s| s.1 == 1.6)
+                .map(|s| s.0)
+                .collect();
+            let (ta, t1) = (ups[ups.len() - 4], ups[ups.len() - 1]);
+            let win: Vec<f64> =
+                x.t.iter()
+                    .copied()
+                    .filter(|t| *t >= ta && *t < t1)
+                    .collect();
+            assert_eq!(win.len(), 600);
+            let ybar = 1.52 + 1e-3 * win.iter().sum::<f64>() / 600.0;
+            let f = relay_figures(&x).unwrap();
+            assert!(
+                close(f.static_gain.unwrap(), ybar / 0.76, 1e-12),
+                "{f:?} {ybar}"
+            );
+        }
+        let r = Relay {
+            lo: -1.0 + 1e-10,
+            hi: 1.0 + 1e-10,
+            duty: 0.6,
+            mean: 0.3,
+            ..RELAY
+        };
+        let f = relay_figures(&relay_record(&r, None)).unwrap();
+        assert_eq!((f.static_gain, f.integrating), (None, false));
+        let r = Relay {
+            lo: -0.499,
+            hi: 0.501,
+            mean: 4e-3,
+            ..RELAY
+        };
+        let f = relay_figures(&relay_record(&r, None)).unwrap();
+        assert!(close(f.static_gain.unwrap(), 4.0, 1e-9), "{f:?}");
+    }
+
+    /// The square element's static gain over the last three periods with an input whose first
+    /// two levels grow by 10 % a period: from the crossing at 0.75 p of period 4 to that of
+    /// period 7 (57 to 93 s) the input's integral is `l3 p/4 + ((l1 + l2) (1.5 + 1.6 + 1.7) +
+    /// 2 l3) p/3 + l3 p/12` (the crossings lie inside the third level, the same in each period). 240.7 samples a period: the
+    /// period 12 from crossings interpolated between samples (within 1e-6). Six periods: three
+    /// crossings in the second half, two cycles. An output moving by 8e-4 at 1000 does not
+    /// oscillate (the bound is 1e-6 of the largest |y|), by 1.2e-3 it does; levels -0.05,
+    /// 2e-4, 0.0503 (mean 5e-4/3, above 1e-3 of the largest |u|) give the static gain 9000.
+    #[test]
+    fn oscillation_figures_over_the_last_periods() {
+        let q = Square {
+            growth: 0.1,
+            ..SQUARE
+        };
+        let [l1, l2, l3] = q.levels;
+        let int = l3 * 3.0 + ((l1 + l2) * 4.8 + 2.0 * l3) * 4.0 + l3;
+        let f = relay_figures(&square_record(&q)).unwrap();
+        assert!(
+            close(f.static_gain.unwrap(), 1.5 / (int / 36.0), 1e-12),
+            "{f:?}"
+        );
+        assert!(close(f.period, 12.0, 1e-12), "{f:?}");
+        let q = Square {
+            n_per: 240.7,
+            ..SQUARE
+        };
+        let f = relay_figures(&square_record(&q)).unwrap();
+        assert!(close(f.period, 12.0, 1e-6), "{f:?}");
+        let q = Square {
+            periods: 6,
+            ..SQUARE
+        };
+        let f = relay_figures(&square_record(&q)).unwrap();
+        assert!(close(f.period, 12.0, 1e-12) && f.cycles == 2, "{f:?}");
+        for (amp, ok) in [(4e-4, false), (6e-4, true)] {
+            let q = Square {
+                amp,
+                mean: 1000.0,
+                ..SQUARE
+            };
+            assert_eq!(oscillation_figures(&square_record(&q)).is_ok(), ok, "{amp}");
+        }
+        let q = Square {
+            levels: [-0.05, 2e-4, 0.0503],
+            ..SQUARE
+        };
+        let f = relay_figures(&square_record(&q)).unwrap();
+        assert!(close(f.static_gain.unwrap(), 9000.0, 1e-9), "{f:?}");
     }
 }
