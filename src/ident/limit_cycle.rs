@@ -301,6 +301,15 @@ mod tests {
         drift: 0.0,
     };
 
+    /// The biased relay: 0.2 to 1.6, 40 % of the period high (mean input 0.76), output mean 1.52.
+    const BIASED: Relay = Relay {
+        lo: 0.2,
+        hi: 1.6,
+        duty: 0.4,
+        mean: 1.52,
+        ..RELAY
+    };
+
     fn relay_record(r: &Relay, hysteresis: Option<f64>) -> Experiment {
         let dt = r.p / r.n_per as f64;
         let n = r.n_per * r.periods + 1;
@@ -341,6 +350,15 @@ mod tests {
         }
     }
 
+    /// The instants at which the record's relay switches to `hi`.
+    fn upward(x: &Experiment, hi: f64) -> Vec<f64> {
+        x.switches
+            .iter()
+            .filter(|s| s.1 == hi)
+            .map(|s| s.0)
+            .collect()
+    }
+
     fn close(got: f64, want: f64, rel: f64) -> bool {
         (got - want).abs() <= rel * want.abs()
     }
@@ -379,12 +397,7 @@ mod tests {
                 ..RELAY
             };
             let x = relay_record(&r, None);
-            let ups: Vec<f64> = x
-                .switches
-                .iter()
-                .filter(|s| s.1 == 1.0)
-                .map(|s| s.0)
-                .collect();
+            let ups = upward(&x, 1.0);
             let (t0, t1) = (ups[ups.len() - 2], ups[ups.len() - 1]);
             let ys: Vec<f64> = (0..100_000)
                 .map(|i| r.y(ups[0], t0 + (t1 - t0) * f64::from(i) / 1e5))
@@ -406,14 +419,7 @@ mod tests {
     #[test]
     fn relay_figures_of_a_biased_relay_with_hysteresis() {
         for on_grid in [false, true] {
-            let r = Relay {
-                lo: 0.2,
-                hi: 1.6,
-                duty: 0.4,
-                mean: 1.52,
-                on_grid,
-                ..RELAY
-            };
+            let r = Relay { on_grid, ..BIASED };
             let f = relay_figures(&relay_record(&r, Some(0.1))).unwrap();
             assert!(close(f.static_gain.unwrap(), 2.0, 1e-12), "{f:?}");
             assert!(!f.integrating);
@@ -681,21 +687,12 @@ mod tests {
     fn relay_static_gain_over_the_last_three_periods() {
         for on_grid in [false, true] {
             let r = Relay {
-                lo: 0.2,
-                hi: 1.6,
-                duty: 0.4,
-                mean: 1.52,
                 drift: 1e-3,
                 on_grid,
-                ..RELAY
+                ..BIASED
             };
             let x = relay_record(&r, None);
-            let ups: Vec<f64> = x
-                .switches
-                .iter()
-                .filter(|s| s.1 == 1.6)
-                .map(|s| s.0)
-                .collect();
+            let ups = upward(&x, 1.6);
             let (ta, t1) = (ups[ups.len() - 4], ups[ups.len() - 1]);
             let win: Vec<f64> =
                 x.t.iter()
