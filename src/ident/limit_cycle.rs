@@ -389,11 +389,15 @@ mod tests {
         let f = relay_figures(&relay_record(&r, None)).unwrap();
         assert!(close(f.amplitude, 0.4, 1e-7), "{f:?}");
         // a decaying amplitude: half the peak-to-peak over the last period (between the last
-        // two upward switchings), against 1e5 points of y there
-        for on_grid in [false, true] {
+        // two upward switchings), against 1e5 points of y there; also with the peak 1.5 samples
+        // before the switching (on the grid: the period's largest value is its first sample,
+        // and the parabola's vertex, 1.5 samples outside, is not taken)
+        let edge = -3.0 * PI / 200.0;
+        for (on_grid, phase) in [(false, 1.0), (true, 1.0), (true, edge)] {
             let r = Relay {
                 decay: 0.5,
                 on_grid,
+                phase,
                 ..RELAY
             };
             let x = relay_record(&r, None);
@@ -407,6 +411,9 @@ mod tests {
             let f = relay_figures(&x).unwrap();
             assert!(close(f.amplitude, 0.5 * (hi - lo), 1e-7), "{f:?} {hi} {lo}");
             assert!(0.5 * (hi - lo) > 0.401, "{hi} {lo}");
+            if phase == edge {
+                assert_eq!(hi, r.y(ups[0], t0));
+            }
         }
     }
 
