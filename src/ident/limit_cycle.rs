@@ -417,16 +417,24 @@ mod tests {
         }
     }
 
-    /// The biased relay (0.2 to 1.6, 40 % of the period high: mean input 0.76, bias 0.9, h 0.7)
-    /// and an output mean 1.52: the static gain 2, from the exact mean of the held input over
+    /// The biased relay (0.2 to 1.6, 40 % of the period high: mean input 0.76, bias 0.9, h 0.7;
+    /// off the sample grid 40.15 %) and an output mean twice the mean input: the static gain
+    /// 2, from the exact mean of the held input over
     /// the last three periods (the samples' mean differs by up to dt/p (hi - lo)) and the mean of
     /// the output samples. With hysteresis 0.1 the point's phase is -180 + asin(0.1/0.4) deg and
     /// the corrected gain 4h/(pi sqrt(0.4^2 - 0.1^2)). Two relay cycles are enough (three upward
     /// switchings), one is not; one level is not a relay.
     #[test]
     fn relay_figures_of_a_biased_relay_with_hysteresis() {
-        for on_grid in [false, true] {
-            let r = Relay { on_grid, ..BIASED };
+        // off the grid the high level lasts 80.3 samples (its samples' mean is that of 80)
+        for (on_grid, duty) in [(false, 0.4015), (true, 0.4)] {
+            let mean = 2.0 * (1.6 * duty + 0.2 * (1.0 - duty));
+            let r = Relay {
+                on_grid,
+                duty,
+                mean,
+                ..BIASED
+            };
             let f = relay_figures(&relay_record(&r, Some(0.1))).unwrap();
             assert!(close(f.static_gain.unwrap(), 2.0, 1e-12), "{f:?}");
             assert!(!f.integrating);
