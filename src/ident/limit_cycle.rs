@@ -463,13 +463,13 @@ mod tests {
     }
 
     /// The integrating test `|mean u| < 1e-3 h` and `|mean y| > 0.05 std y`: a symmetric relay
-    /// (mean input 0) and the output's mean just above or below 0.05 of its standard deviation,
-    /// `amp/sqrt 2` for a cosine over whole periods; a relay biased by 2e-3 h is not integrating
+    /// (mean input 0) and the output's mean 0.1 % above or below 0.05 of its standard deviation,
+    /// `amp/sqrt 2` for a cosine over whole periods (whatever its mean); a relay biased by 2e-3 h is not integrating
     /// (and has a static gain), one biased by 5e-4 h is (and has none).
     #[test]
     fn relay_figures_tell_an_integrating_plant() {
         let edge = 0.05 * 0.4 / 2f64.sqrt();
-        for (mean, integrating) in [(1.01 * edge, true), (0.99 * edge, false), (0.3, true)] {
+        for (mean, integrating) in [(1.001 * edge, true), (0.999 * edge, false), (0.3, true)] {
             let r = Relay { mean, ..RELAY };
             let f = relay_figures(&relay_record(&r, None)).unwrap();
             assert_eq!(f.integrating, integrating, "{mean}");
@@ -695,7 +695,7 @@ mod tests {
 
     /// The static gain's window is the last three periods: with y drifting by 1e-3 t the mean
     /// output there is `mean + 1e-3 avg(t_i)` over the samples between the third-last and the
-    /// last upward switching. A relay symmetric to 1e-10 h with an uneven duty (mean input 0.2)
+    /// last upward switching. A relay symmetric to 5e-10 h (h = 2) with an uneven duty (mean input 0.4)
     /// has no static gain; one biased by 2e-3 h with h = 0.5 (mean input 1e-3, output mean
     /// 4e-3) has 4.
     #[test]
@@ -723,8 +723,8 @@ mod tests {
             );
         }
         let r = Relay {
-            lo: -1.0 + 1e-10,
-            hi: 1.0 + 1e-10,
+            lo: -2.0 + 1e-9,
+            hi: 2.0 + 1e-9,
             duty: 0.6,
             mean: 0.3,
             ..RELAY
