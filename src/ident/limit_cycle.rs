@@ -584,7 +584,7 @@ mod tests {
     /// t/p)`, `periods` periods. With `n_per = 240`, `p = 12` the extremes are samples and the
     /// output's upward crossings of its mean (at 0.75 p, where the input is at its third level)
     /// repeat every 240 samples. References: the period `p`, the amplitude `amp`, the mean input
-    /// over whole periods and the mean output `mean`.
+    /// over whole periods and the mean output `mean`. With `shift` the output is `y(t - shift)`.
     #[derive(Clone, Copy)]
     struct Square {
         levels: [f64; 3],
@@ -595,6 +595,7 @@ mod tests {
         p: f64,
         n_per: f64,
         periods: usize,
+        shift: f64,
     }
 
     const SQUARE: Square = Square {
@@ -606,6 +607,7 @@ mod tests {
         p: 12.0,
         n_per: 240.0,
         periods: 8,
+        shift: 0.0,
     };
 
     fn square_record(q: &Square) -> Experiment {
@@ -624,7 +626,7 @@ mod tests {
             .collect();
         let y = t
             .iter()
-            .map(|x| q.mean + q.amp * (2.0 * PI * x / q.p).cos())
+            .map(|x| q.mean + q.amp * (2.0 * PI * (x - q.shift) / q.p).cos())
             .collect();
         let mut switches = vec![(t[0], u[0])];
         switches.extend((1..n).filter(|&i| u[i] != u[i - 1]).map(|i| (t[i], u[i])));
@@ -744,8 +746,9 @@ mod tests {
     /// The square element's static gain over the last three periods with an input whose first
     /// two levels grow by 10 % a period: from the crossing at 0.75 p of period 4 to that of
     /// period 7 (57 to 93 s) the input's integral is `l3 p/4 + ((l1 + l2) (1.5 + 1.6 + 1.7) +
-    /// 2 l3) p/3 + l3 p/12` (the crossings lie inside the third level, the same in each period). 240.7 samples a period: the
-    /// period 12 from crossings interpolated between samples (within 1e-6). Six periods: three
+    /// 2 l3) p/3 + l3 p/12` (the crossings lie inside the third level, the same in each
+    /// period). 240.7 samples a period: the period 12 from crossings interpolated between
+    /// samples (within 1e-6). Six periods: three
     /// crossings in the second half, two cycles. An output moving by 8e-4 at 1000 does not
     /// oscillate (the bound is 1e-6 of the largest |y|), by 1.2e-3 it does; levels -0.05,
     /// 2e-4, 0.0503 (mean 5e-4/3, above 1e-3 of the largest |u|) give the static gain 9000.
@@ -763,6 +766,26 @@ mod tests {
             "{f:?}"
         );
         assert!(close(f.period, 12.0, 1e-12), "{f:?}");
+        // the output shifted by 2.975 s: its crossings at 11.975 + 12 j, half a sample before
+        // each period's end (the input's jump to the next period's grown first level). The one
+        // at 47.975 s lies between the samples 959 and 960, not both in the second half (from
+        // sample 960): not counted, so 59.975 to 95.975 s and three cycles; the integral there
+        // is that of the periods 5, 6, 7 (the pieces of the third level at both ends cancel).
+        let q = Square {
+            growth: 0.1,
+            shift: 2.975,
+            ..SQUARE
+        };
+        let int: f64 = [5.0, 6.0, 7.0]
+            .iter()
+            .map(|k| ((l1 + l2) * (1.0 + 0.1 * k) + l3) * 4.0)
+            .sum();
+        let f = relay_figures(&square_record(&q)).unwrap();
+        assert_eq!(f.cycles, 3);
+        assert!(
+            close(f.static_gain.unwrap(), 1.5 / (int / 36.0), 1e-12),
+            "{f:?}"
+        );
         let q = Square {
             n_per: 240.7,
             ..SQUARE
