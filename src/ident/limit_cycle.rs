@@ -747,7 +747,8 @@ mod tests {
     /// two levels grow by 10 % a period: from the crossing at 0.75 p of period 4 to that of
     /// period 7 (57 to 93 s) the input's integral is `l3 p/4 + ((l1 + l2) (1.5 + 1.6 + 1.7) +
     /// 2 l3) p/3 + l3 p/12` (the crossings lie inside the third level, the same in each
-    /// period). 240.7 samples a period: the period 12 from crossings interpolated between
+    /// period); shifted so that the crossings sit half a sample before or after the input's
+    /// jumps (below). 240.7 samples a period: the period 12 from crossings interpolated between
     /// samples (within 1e-6). Six periods: three
     /// crossings in the second half, two cycles. An output moving by 8e-4 at 1000 does not
     /// oscillate (the bound is 1e-6 of the largest |y|), by 1.2e-3 it does; levels -0.05,
@@ -785,6 +786,29 @@ mod tests {
         assert!(
             close(f.static_gain.unwrap(), 1.5 / (int / 36.0), 1e-12),
             "{f:?}"
+        );
+        // shifted by 3.025 s: the crossings half a sample after each period's start (48.025 to
+        // 84.025 s, inside the grown first level). With m = mean + amp cos(2 pi (96 -
+        // 3.025)/12)/961 (the second half's mean: four periods and the last sample) the crossing
+        // is at 48 + d, `d = 3.025 + 9 + 12 asin((m - mean)/amp)/(2 pi) - 12`; the integral is
+        // that of the periods 4, 5, 6 less d of the first level at 48 s, plus d of it at 84 s.
+        let q = Square {
+            growth: 0.1,
+            shift: 3.025,
+            ..SQUARE
+        };
+        let dm = 0.8 * (2.0 * PI * (96.0 - 3.025) / 12.0).cos() / 961.0;
+        let d = 3.025 + 9.0 + 12.0 * (dm / 0.8).asin() / (2.0 * PI) - 12.0;
+        let int: f64 = [4.0, 5.0, 6.0]
+            .iter()
+            .map(|k| ((l1 + l2) * (1.0 + 0.1 * k) + l3) * 4.0)
+            .sum::<f64>()
+            + d * l1 * (1.7 - 1.4);
+        let f = relay_figures(&square_record(&q)).unwrap();
+        assert_eq!(f.cycles, 3);
+        assert!(
+            close(f.static_gain.unwrap(), 1.5 / (int / 36.0), 1e-9),
+            "{f:?} {d}"
         );
         let q = Square {
             n_per: 240.7,
