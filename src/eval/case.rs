@@ -290,7 +290,12 @@ pub fn evaluate_case(index: usize, case: &Case, tasks: &[Task]) -> CaseResult {
 /// [`evaluate_case`]; `responses`: keep each controller row's load response (32 points, for the
 /// small-multiples chart). Without it the load step is simulated without a recorded trace,
 /// which lets the simulation lengthen its step once the response is smooth.
-pub fn evaluate_case_with(index: usize, case: &Case, tasks: &[Task], responses: bool) -> CaseResult {
+pub fn evaluate_case_with(
+    index: usize,
+    case: &Case,
+    tasks: &[Task],
+    responses: bool,
+) -> CaseResult {
     let mut rows = Vec::new();
     for task in tasks {
         if let Task::Only { cases, .. } = task {

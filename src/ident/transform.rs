@@ -143,7 +143,9 @@ pub(super) fn build_rows(
     // the exact input transform of a piecewise-constant u telescopes over the switches:
     // sum_pieces level (F(b) - F(a)) = level_end F(1) - level_start F(0)
     //                                  + sum_switches (level_before - level_after) F(s_k)
-    let ends: Vec<(f64, f64)> = (0..=m).map(|j| (w.ks[j].eval(0.0), w.ks[j].eval(1.0))).collect();
+    let ends: Vec<(f64, f64)> = (0..=m)
+        .map(|j| (w.ks[j].eval(0.0), w.ks[j].eval(1.0)))
+        .collect();
     let mut acc = vec![0.0; m + 1];
     // the switch index advances with the windows
     let mut first_sw = 0usize;

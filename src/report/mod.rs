@@ -8,8 +8,8 @@ pub mod charts;
 mod html;
 pub mod latex;
 pub mod scenario;
-pub mod study;
 pub mod stream;
+pub mod study;
 pub mod sweep;
 pub mod table;
 

@@ -179,7 +179,12 @@ impl Digest {
     fn cells(&self) -> Vec<[String; 9]> {
         let mut out = Vec::new();
         for g in &self.groups {
-            for (st, (name, _)) in g.stats.iter().zip(METRIC_COLUMNS).filter(|(st, _)| st.n > 0) {
+            for (st, (name, _)) in g
+                .stats
+                .iter()
+                .zip(METRIC_COLUMNS)
+                .filter(|(st, _)| st.n > 0)
+            {
                 out.push([
                     g.task.clone(),
                     g.label.clone(),
@@ -299,7 +304,8 @@ impl CaseSink for ReportWriter<'_> {
         self.line.clear();
         self.columns.rows(r, &mut self.line);
         self.csv.write(&self.line)?;
-        self.json.write(if self.cases == 0 { "[\n" } else { ",\n" })?;
+        self.json
+            .write(if self.cases == 0 { "[\n" } else { ",\n" })?;
         self.json.write(&super::json_element(r))?;
         self.cases += 1;
         if let Some(d) = &mut self.digest {

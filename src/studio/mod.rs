@@ -186,7 +186,11 @@ fn manifest(
 ) -> serde_json::Value {
     let tasks: Vec<String> = p.tasks.iter().map(|t| format!("{t:?}")).collect();
     // a streaming run lists the first cases only (the problem's source resolves them all)
-    let listed = if streams(p) { LISTED_CASES } else { p.cases.len() };
+    let listed = if streams(p) {
+        LISTED_CASES
+    } else {
+        p.cases.len()
+    };
     json!({
         "tool": "loopstudio",
         "version": env!("CARGO_PKG_VERSION"),

@@ -1603,7 +1603,10 @@ fn resolve_report(
         Some(v) if *v.get_ref() < 1 => {
             return Err(ctx.err(
                 v.span(),
-                format!("[report] list_limit = {}: expected a whole number >= 1", v.get_ref()),
+                format!(
+                    "[report] list_limit = {}: expected a whole number >= 1",
+                    v.get_ref()
+                ),
             ))
         }
         Some(v) => *v.get_ref() as usize,

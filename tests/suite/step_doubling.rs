@@ -21,7 +21,10 @@ const LOOPS: [(&str, &str); 8] = [
     ("simc", "exp(-0.05s)/((10s+1)*(s+1))"),
     ("pi:kc=0.4,ti=8", "exp(-1s)/(s*(s+1))"),
     ("pid:kc=1.6,ti=4,td=0.3,n=10", "exp(-0.3s)/(s-1)"),
-    ("pid:kc=-0.9,ti=1.5,td=0.2,n=10", "-1.2*exp(-0.8s)/((s+1)*(0.5s+1))"),
+    (
+        "pid:kc=-0.9,ti=1.5,td=0.2,n=10",
+        "-1.2*exp(-0.8s)/((s+1)*(0.5s+1))",
+    ),
     ("pi:kc=0.3,ti=1", "exp(-0.5s)*(0.5s+1)/(2s+1)"),
     ("pi:kc=0.1,ti=1.5", "exp(-2s)/(s^2+0.4s+1)"),
 ];
@@ -52,32 +55,54 @@ fn doubled_steps_keep_the_integrals_of_the_fixed_step() {
                 ..Default::default()
             };
             let f = simulate(&c, &g, input, &fine).unwrap();
-            assert_eq!(f.steps as f64, (f.horizon / f.dt).round(), "a fixed step never doubles");
+            assert_eq!(
+                f.steps as f64,
+                (f.horizon / f.dt).round(),
+                "a fixed step never doubles"
+            );
             if (r.steps as f64) < 0.75 * r.horizon / r.dt {
                 doubled_somewhere += 1;
             }
             let p = ise_parseval(&c, &g, input).unwrap();
             let ise = r.ise.unwrap();
             // the default step's own accuracy (about 1e-5) with or without doubling
-            assert!(close(ise, p, 1e-4), "{g:?} {input:?}: ISE {ise} against Parseval {p}");
+            assert!(
+                close(ise, p, 1e-4),
+                "{g:?} {input:?}: ISE {ise} against Parseval {p}"
+            );
             let ise_f = f.ise.unwrap();
-            assert!(close(ise, ise_f, 1e-4), "{g:?} {input:?}: ISE {ise} against {ise_f}");
+            assert!(
+                close(ise, ise_f, 1e-4),
+                "{g:?} {input:?}: ISE {ise} against {ise_f}"
+            );
             // the settling test ends both runs where the error is below 1e-4 of its peak, so the
             // IAE and ITAE tails agree to that order
             let (iae, iae_f) = (r.iae.unwrap(), f.iae.unwrap());
-            assert!(close(iae, iae_f, 2e-4), "{g:?} {input:?}: IAE {iae} against {iae_f}");
+            assert!(
+                close(iae, iae_f, 2e-4),
+                "{g:?} {input:?}: IAE {iae} against {iae_f}"
+            );
             let (itae, itae_f) = (r.itae.unwrap(), f.itae.unwrap());
-            assert!(close(itae, itae_f, 3e-3), "{g:?} {input:?}: ITAE {itae} against {itae_f}");
+            assert!(
+                close(itae, itae_f, 3e-3),
+                "{g:?} {input:?}: ITAE {itae} against {itae_f}"
+            );
             if input == StepInput::Setpoint {
                 let (o, o_f) = (r.overshoot.unwrap(), f.overshoot.unwrap());
-                assert!((o - o_f).abs() <= 2e-4 * (1.0 + o_f), "{g:?}: overshoot {o} against {o_f}");
+                assert!(
+                    (o - o_f).abs() <= 2e-4 * (1.0 + o_f),
+                    "{g:?}: overshoot {o} against {o_f}"
+                );
                 let (ts, ts_f) = (r.settling_time.unwrap(), f.settling_time.unwrap());
                 assert!(close(ts, ts_f, 1e-3), "{g:?}: settling {ts} against {ts_f}");
             }
         }
     }
     // the doubling is not a dead branch: most of these runs take far fewer steps
-    assert!(doubled_somewhere >= 4, "{doubled_somewhere} of 16 runs doubled their step");
+    assert!(
+        doubled_somewhere >= 4,
+        "{doubled_somewhere} of 16 runs doubled their step"
+    );
 }
 
 #[test]
@@ -85,17 +110,29 @@ fn a_noisy_or_fixed_horizon_run_keeps_its_step_and_a_recorded_one_its_numbers() 
     let g = Plant::parse("exp(-5s)/((0.1s+1)*(s+1))").unwrap();
     let c = controller("simc", &g);
     for s in [
-        SimSettings { horizon: Some(30.0), ..Default::default() },
-        SimSettings { noise_std: 0.01, ..Default::default() },
+        SimSettings {
+            horizon: Some(30.0),
+            ..Default::default()
+        },
+        SimSettings {
+            noise_std: 0.01,
+            ..Default::default()
+        },
     ] {
         let r = simulate(&c, &g, StepInput::Load, &s).unwrap();
         assert_eq!(r.steps as f64, (r.horizon / r.dt).round(), "{s:?}");
     }
     // recording the trace changes no number; the trace holds every step, times increasing
     let plain = simulate(&c, &g, StepInput::Load, &SimSettings::default()).unwrap();
-    let rec = SimSettings { record: true, ..Default::default() };
+    let rec = SimSettings {
+        record: true,
+        ..Default::default()
+    };
     let r = simulate(&c, &g, StepInput::Load, &rec).unwrap();
-    assert_eq!((r.iae, r.ise, r.itae, r.steps), (plain.iae, plain.ise, plain.itae, plain.steps));
+    assert_eq!(
+        (r.iae, r.ise, r.itae, r.steps),
+        (plain.iae, plain.ise, plain.itae, plain.steps)
+    );
     let tr = r.trace.unwrap();
     assert_eq!(tr.t.len(), r.steps + 1);
     assert!(tr.t.windows(2).all(|w| w[1] > w[0]));

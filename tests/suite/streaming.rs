@@ -49,7 +49,8 @@ fn run_file(text: &str, dir: &Path, extra: &[&str]) {
 }
 
 fn read(dir: &Path, f: &str) -> String {
-    std::fs::read_to_string(dir.join(f)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(f).display()))
+    std::fs::read_to_string(dir.join(f))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.join(f).display()))
 }
 
 #[test]
@@ -95,8 +96,14 @@ fn a_streaming_run_writes_the_rows_of_a_listed_run_and_summarises_them() {
             _ => {}
         }
     }
-    for (tag, vals) in [("| tune | simc | kc |", &simc_kc), ("| tune | amigo | ms |", &amigo_ms)] {
-        let line = md.lines().find(|l| l.starts_with(tag)).unwrap_or_else(|| panic!("{tag}\n{md}"));
+    for (tag, vals) in [
+        ("| tune | simc | kc |", &simc_kc),
+        ("| tune | amigo | ms |", &amigo_ms),
+    ] {
+        let line = md
+            .lines()
+            .find(|l| l.starts_with(tag))
+            .unwrap_or_else(|| panic!("{tag}\n{md}"));
         let cells: Vec<f64> = line
             .split('|')
             .map(str::trim)
@@ -108,7 +115,10 @@ fn a_streaming_run_writes_the_rows_of_a_listed_run_and_summarises_them() {
         let max = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let mean = vals.iter().sum::<f64>() / vals.len() as f64;
         for (got, want) in cells[3..].iter().zip([min, mean, max]) {
-            assert!(crate::close(*got, want, 6e-4), "{line}: {got} against {want}");
+            assert!(
+                crate::close(*got, want, 6e-4),
+                "{line}: {got} against {want}"
+            );
         }
     }
     // sweep charts over the two axes are still drawn
@@ -198,6 +208,11 @@ fn a_streaming_run_resumes_and_merges_to_the_same_bytes() {
 
 #[test]
 fn list_limit_is_checked_with_the_place() {
-    let e = parse_problem("grid.toml", &grid(Some(0))).unwrap_err().to_string();
-    assert!(e.contains("list_limit = 0") && e.contains("grid.toml:"), "{e}");
+    let e = parse_problem("grid.toml", &grid(Some(0)))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("list_limit = 0") && e.contains("grid.toml:"),
+        "{e}"
+    );
 }
