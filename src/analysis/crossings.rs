@@ -728,16 +728,8 @@ fn upper_end(f: &dyn Fn(f64) -> f64, level: f64, w_last: f64) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::analysis::open_loop_of as open;
     use crate::model::plant::is_rhp;
-    use crate::model::Plant;
-
-    fn open(expr: &str) -> OpenLoop {
-        let g = Plant::parse(expr).unwrap();
-        OpenLoop {
-            tf: g.tf,
-            delay: g.delay,
-        }
-    }
 
     /// A factored loop built from its roots (complex roots need not come in conjugate pairs).
     fn factored(k: f64, zeros: &[(f64, f64)], poles: &[(f64, f64)], delay: f64) -> Factored {

@@ -592,3 +592,13 @@ pub fn ise_parseval(c: &Controller, g: &Plant, input: StepInput) -> Result<f64, 
     }
     Ok(sum / std::f64::consts::PI)
 }
+
+/// The open loop of a plant expression (unit controller), for the unit tests.
+#[cfg(test)]
+pub(crate) fn open_loop_of(expr: &str) -> OpenLoop {
+    let g = Plant::parse(expr).unwrap();
+    OpenLoop {
+        tf: g.tf,
+        delay: g.delay,
+    }
+}

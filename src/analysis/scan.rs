@@ -302,16 +302,9 @@ impl Scan {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{Plant, Poly};
+    use crate::analysis::open_loop_of as open;
+    use crate::model::Poly;
     use std::f64::consts::PI;
-
-    fn open(expr: &str) -> OpenLoop {
-        let g = Plant::parse(expr).unwrap();
-        OpenLoop {
-            tf: g.tf,
-            delay: g.delay,
-        }
-    }
 
     /// A deterministic uniform sample of [0, 1) (a 64-bit LCG, top 53 bits).
     struct Lcg(u64);
