@@ -1,18 +1,27 @@
-//! Fixed-step closed-loop simulation with an exact delay line.
+//! Closed-loop step simulation with an exact delay line.
 //!
 //! The plant's rational part and the controller form one linear system driven by the delayed
 //! plant input `w(t) = u(t - theta) + d(t - theta)`, the set point and the measurement noise. With
-//! `theta` a whole number of steps, `w` over a step is already known from the delay line; it is
-//! taken piecewise linear between samples (jumps kept as left and right limits) and the linear
-//! part is propagated exactly (FOH, Van Loan). The error is second order in `dt` and only comes
-//! from the curvature of `u`; the stiff modes (derivative filter, fast lags) are exact.
-//! Delay-free loops are closed algebraically and propagated exactly (ZOH of step inputs).
+//! `theta` a whole number of steps, `w` over a step is already known from the delay line: the
+//! cubic Hermite interpolant of `u` and `du/dt` at the samples (jumps and kinks kept as left and
+//! right limits, wherever they recur a delay later), and the linear part is propagated exactly
+//! over it (Van Loan). The error comes only from the interpolation of `u` (fourth order in `dt`);
+//! the stiff modes (derivative filter, fast lags) are exact. Delay-free loops are closed
+//! algebraically and propagated exactly (ZOH of the step inputs).
+//!
+//! The step is 1/20 of the fastest time scale: the delay, the plant's poles, the derivative
+//! filter's `20 Tf` (`2 Tf` where the filter sees a jump: a set-point kick, or any step into a
+//! plant of relative degree 0 or 1, whose y or dy/dt jumps). A delayed loop with the default
+//! step and horizon doubles it once `u` is smooth over the delay line (see
+//! `StepRun::may_double`), up to 1/50 of the slowest time scale.
 //!
 //! Inputs: a unit set-point step (`e = r - y`) or a unit load step at the plant input
-//! (`y = G (u + d)`, `r = 0`, `e = -y`). Metrics: ISE, IAE, ITAE (trapezoidal rule), overshoot
-//! `(max y - r)/r` for a set-point step (fraction), peak |e|, 2 % settling time, total variation
-//! of `u`. By default the horizon runs until |e| and its slope stay below 1e-4 of the peak for a
-//! sustained stretch, so the error integrals are complete.
+//! (`y = G (u + d)`, `r = 0`, `e = -y`). Metrics: ISE, IAE, ITAE (Simpson's rule on the Hermite
+//! mid-step error, exact across sign changes), overshoot `(max y - r)/r` for a set-point step
+//! (fraction; the maximum of the Hermite cubic inside each step), peak |e|, 2 % settling time,
+//! total variation of `u`. By default the horizon runs until |e| and its slope stay below
+//! `QUIET` (1e-6) of the peak for a stretch of twice the slowest time scale, and the exponential
+//! tail beyond is added, so the error integrals are complete.
 
 pub mod discretize;
 pub mod engine;
@@ -88,11 +97,15 @@ pub const TINY_DELAY: f64 = 1e-6;
 /// fourth order, so twenty steps give about 1e-6 relative accuracy on the error integrals.
 const STEPS_PER_FAST: f64 = 20.0;
 /// A doubled step stays below `slow / MIN_STEPS_PER_SLOW` (the metrics' quadrature and the
-/// settling test resolve the slowest time scale).
-const MIN_STEPS_PER_SLOW: f64 = 200.0;
+/// settling test resolve the slowest time scale; the interpolation error itself is controlled by
+/// `DOUBLING_TOLERANCE`).
+const MIN_STEPS_PER_SLOW: f64 = 50.0;
+/// A run ends after a stretch of `2 slow` in which the error and its slope times `slow` stay
+/// below `QUIET` of the error's peak; the exponential tail beyond is added analytically.
+const QUIET: f64 = 1e-6;
 /// The largest interpolation error of the controller output a doubled step may add, relative
 /// to the largest |u| so far (the default step's own error is of this order).
-const DOUBLING_TOLERANCE: f64 = 1e-9;
+const DOUBLING_TOLERANCE: f64 = 1e-8;
 
 /// Simulation settings.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -298,19 +311,22 @@ fn time_scales_with(c: &Controller, g: &Plant, input: StepInput, with_delay: boo
             slow = slow.max(1.0 / m);
         }
     }
+    // a step into a plant of relative degree 0 or 1 makes y or dy/dt jump, which a derivative
+    // action (or a fast controller pole) turns into a fast exponential in u, as a derivative kick
+    let plant_kicks = g.tf.relative_degree().is_some_and(|d| d <= 1);
     if let Controller::Pid(p) = c {
         if p.ki != 0.0 {
             slow = slow.max((p.kp / p.ki).abs());
         }
         if p.kd != 0.0 && p.tf > 0.0 {
             // a derivative kick on the set point is a fast exponential in u
-            let kick = input == StepInput::Setpoint && p.c != 0.0;
+            let kick = plant_kicks || (input == StepInput::Setpoint && p.c != 0.0);
             fast = fast.min(p.tf * if kick { 2.0 } else { 20.0 });
         }
     } else {
         // fast controller poles (filters) act on the smooth measurement for a load step, and on
         // the set-point jump for a set-point step (as the PID's derivative filter)
-        let factor = if input == StepInput::Setpoint {
+        let factor = if input == StepInput::Setpoint || plant_kicks {
             2.0
         } else {
             20.0
@@ -429,12 +445,15 @@ impl<'a> StepPlan<'a> {
     pub fn run(self, closed_loop_stable: bool) -> Result<SimResult, SimError> {
         let (fast, slow) = time_scales(self.c, &self.plant, self.input);
         let s = self.s;
-        let mut dt =
-            s.dt.unwrap_or_else(|| (fast / STEPS_PER_FAST).max(slow / 20000.0));
+        // the step resolves the fast scale; a run that cannot double its step is kept to
+        // about 40,000 steps per slow time scale's stretch instead
+        let doubling = self.plant.delay > 0.0 && doubling_allowed(s, self.ctrl.limits.is_some());
+        let floor = if doubling { slow / 1e6 } else { slow / 20000.0 };
+        let mut dt = s.dt.unwrap_or_else(|| (fast / STEPS_PER_FAST).max(floor));
         let mut nd = 0usize;
         if self.plant.delay > 0.0 {
             nd = (self.plant.delay / dt).ceil().max(1.0) as usize;
-            if doubling_allowed(s, self.ctrl.limits.is_some()) {
+            if doubling {
                 nd = doubling_friendly(nd);
             }
             dt = self.plant.delay / nd as f64;
@@ -483,14 +502,17 @@ fn doubling_allowed(s: &SimSettings, limited: bool) -> bool {
     s.dt.is_none() && s.horizon.is_none() && s.noise_std == 0.0 && !limited
 }
 
-/// The least `q 2^m >= nd` with `8 <= q < 16` (`nd` itself below 16): steps per delay that
-/// halve `m` times, at most 12.5 % more than `nd`.
+/// Steps per delay that halve as often as possible: the least multiple of the largest power of
+/// two `2^m` that has one in `[nd, 9 nd / 8]` (at most 12.5 % more steps than `nd`). Its odd part
+/// `q` (steps per delay after `m` halvings) is below 18, and often 1, 3 or 5, so the step can
+/// grow to the delay itself or near it.
 fn doubling_friendly(nd: usize) -> usize {
-    if nd < 16 {
-        return nd;
-    }
-    let m = nd.ilog2() - 3;
-    nd.div_ceil(1 << m) << m
+    let limit = nd + nd / 8;
+    (0..=limit.ilog2())
+        .rev()
+        .map(|m| nd.div_ceil(1 << m) << m)
+        .find(|&c| c <= limit)
+        .unwrap_or(nd)
 }
 
 /// Simulate a unit step of `input` for the loop of `c` and `g`, with the closed-loop stability
@@ -831,6 +853,44 @@ impl Metrics {
         }
     }
 
+    /// A maximum of `y` inside a step of length `h` from its values and slopes at both ends:
+    /// the largest interior maximum of the cubic Hermite interpolant (the same cubic as the
+    /// mid-step error), accurate to `O(h^4)` where the parabola through three points is `O(h^3)`.
+    fn peak_of_cubic(&mut self, y0: f64, dy0: f64, y1: f64, dy1: f64, h: f64) {
+        // p(s) = y0 + b s + c s^2 + d s^3 on s in [0, 1]
+        let b = h * dy0;
+        let c = 3.0 * (y1 - y0) - 2.0 * h * dy0 - h * dy1;
+        let d = 2.0 * (y0 - y1) + h * dy0 + h * dy1;
+        let p = |s: f64| y0 + s * (b + s * (c + s * d));
+        // p'(s) = b + 2 c s + 3 d s^2: a maximum where p' falls through zero
+        let mut best = f64::NEG_INFINITY;
+        let mut consider = |s: f64| {
+            if s > 0.0 && s < 1.0 && 2.0 * c + 6.0 * d * s <= 0.0 {
+                best = best.max(p(s));
+            }
+        };
+        if d.abs() <= 1e-12 * (c.abs() + b.abs()) {
+            if c < 0.0 {
+                consider(-b / (2.0 * c));
+            }
+        } else {
+            let disc = c * c - 3.0 * d * b;
+            if disc >= 0.0 {
+                // the roots of 3 d s^2 + 2 c s + b without cancellation
+                let q = -(c + c.signum() * disc.sqrt());
+                if q != 0.0 {
+                    consider(q / (3.0 * d));
+                    consider(b / q);
+                } else {
+                    consider(0.0);
+                }
+            }
+        }
+        if best.is_finite() {
+            self.y_max = Some(self.y_max.map_or(best, |v: f64| v.max(best)));
+        }
+    }
+
     /// Simpson's rule over one step for the error integrals (exact across a sign change of e
     /// for IAE and ITAE).
     fn add_step(&mut self, t: f64, dt: f64, e: f64, e_mid: f64, e_end: f64, tise_power: u32) {
@@ -1011,8 +1071,13 @@ impl StepRun<'_> {
             _ => (v, dv, 0.0),
         };
         // left limits differ from the right ones only where an input jumps: the set point at
-        // t = 0, the delayed jumps of u and d (idx = 0), every noise sample
-        let (u_m, du_m) = if k == 0 || idx == 0 || self.s.noise_std > 0.0 {
+        // t = 0, the delayed load step (idx = 0), a delayed jump or kink of u (a biproper
+        // plant or a derivative action passes the jumps of w on to u, a delay later), every
+        // noise sample
+        let delayed_jump = idx > 0
+            && (self.line.at(U_MINUS, idx) != self.line.at(U_PLUS, idx)
+                || self.line.at(DU_MINUS, idx) != self.line.at(DU_PLUS, idx));
+        let (u_m, du_m) = if k == 0 || idx == 0 || delayed_jump || self.s.noise_std > 0.0 {
             let r_prev = if k == 0 { 0.0 } else { self.r_val };
             let w_minus = self.line.at(U_MINUS, idx) + self.d_at(idx, true);
             let dw_minus = self.line.at(DU_MINUS, idx);
@@ -1062,7 +1127,7 @@ impl StepRun<'_> {
             m.rise90 = Some(t);
         }
         let slope = m.prev_e.map(|pe| (e - pe).abs() / dt).unwrap_or(0.0);
-        if e.abs() > 1e-4 * m.peak_e || slope * self.slow > 1e-4 * m.peak_e {
+        if e.abs() > QUIET * m.peak_e || slope * self.slow > QUIET * m.peak_e {
             m.last_violation = t;
         }
         let outside = match self.input {
@@ -1216,9 +1281,11 @@ impl StepRun<'_> {
                 }
             };
             let e_end = r_val - (cp.dot(&z_next.rows(0, sys.np)) + dp * w_at(&z_next, dt));
-            let e_mid = if let Some(h) = &sys.half {
+            // the error at mid-step, and its slopes at the step's ends where they are known
+            let (e_mid, slopes) = if let Some(h) = &sys.half {
                 sys.step(h, &z, &coef, &v0, &mut z_mid);
-                r_val - (cp.dot(&z_mid.rows(0, sys.np)) + dp * w_at(&z_mid, 0.5 * dt))
+                let e_mid = r_val - (cp.dot(&z_mid.rows(0, sys.np)) + dp * w_at(&z_mid, 0.5 * dt));
+                (e_mid, None)
             } else {
                 let ydot = |zz: &DVector<f64>, w: f64, wdot: f64| -> f64 {
                     let mut v = v0;
@@ -1237,7 +1304,7 @@ impl StepRun<'_> {
                 );
                 let d0 = -ydot(&z, coef[0], coef[1]);
                 let d1 = -ydot(&z_next, w1, wd1);
-                0.5 * (e + e_end) + dt * (d0 - d1) / 8.0
+                (0.5 * (e + e_end) + dt * (d0 - d1) / 8.0, Some((d0, d1)))
             };
             let band = match self.input {
                 StepInput::Setpoint => 0.02,
@@ -1247,7 +1314,10 @@ impl StepRun<'_> {
                 self.m.last_outside_band = t + band_exit(e, e_mid, e_end, band, dt);
             }
             self.m.add_step(t, dt, e, e_mid, e_end, self.s.tise_power);
-            self.m.peak_inside(r_val - e, r_val - e_mid, r_val - e_end);
+            match slopes {
+                Some((d0, d1)) => self.m.peak_of_cubic(r_val - e, -d0, r_val - e_end, -d1, dt),
+                None => self.m.peak_inside(r_val - e, r_val - e_mid, r_val - e_end),
+            }
             std::mem::swap(&mut z, &mut z_next);
             n_prev = nk;
             k += 1;
@@ -1340,20 +1410,56 @@ mod doubling_tests {
         for nd in 1..5000usize {
             let m = doubling_friendly(nd);
             assert!(m >= nd && 8 * m <= 9 * nd, "{nd} -> {m}");
-            if nd >= 16 {
-                let shift = m.trailing_zeros();
-                let q = m >> shift;
-                // halving stops at 8 <= q < 16 steps per delay (or a power of two, q = 1)
-                let halvings = m.ilog2() - 3;
-                assert!(shift >= halvings, "{nd} -> {m}");
-                assert!((8..16).contains(&(m >> halvings)), "{nd} -> {m} ({q})");
-            } else {
-                assert_eq!(m, nd);
-            }
+            // no count in [nd, 9 nd / 8] halves more often (brute force)
+            let best = (nd..=nd + nd / 8)
+                .map(|c| c.trailing_zeros())
+                .max()
+                .unwrap();
+            assert_eq!(m.trailing_zeros(), best, "{nd} -> {m}");
+            assert!(m >> m.trailing_zeros() < 18, "{nd} -> {m}");
+            // and it is the least of those
+            assert!((nd..m).all(|c| c.trailing_zeros() < best), "{nd} -> {m}");
         }
+        assert_eq!(doubling_friendly(7), 7);
+        assert_eq!(doubling_friendly(9), 10);
         assert_eq!(doubling_friendly(17), 18);
-        assert_eq!(doubling_friendly(100), 104);
+        assert_eq!(doubling_friendly(30), 32);
+        assert_eq!(doubling_friendly(100), 112);
         assert_eq!(doubling_friendly(1000), 1024);
+    }
+
+    #[test]
+    fn the_peak_of_a_step_is_the_hermite_cubic_maximum() {
+        // a cubic is its own Hermite interpolant: y = 1 + 2 s - 5 s^2 + s^3 on [0, h], h = 0.5
+        // (s = t/h); its maximum on (0, 1) is at the root of 2 - 10 s + 3 s^2, s = (5 - sqrt 19)/3
+        let h = 0.5;
+        let y = |s: f64| 1.0 + 2.0 * s - 5.0 * s * s + s * s * s;
+        let dy = |s: f64| (2.0 - 10.0 * s + 3.0 * s * s) / h;
+        let s_max = (5.0 - 19f64.sqrt()) / 3.0;
+        let mut m = Metrics::default();
+        m.peak_of_cubic(y(0.0), dy(0.0), y(1.0), dy(1.0), h);
+        assert!((m.y_max.unwrap() - y(s_max)).abs() < 1e-14, "{:?}", m.y_max);
+        // a quadratic (d = 0): y = 2 - 3 (s - 0.4)^2, top 2 at s = 0.4
+        let y = |s: f64| 2.0 - 3.0 * (s - 0.4) * (s - 0.4);
+        let dy = |s: f64| -6.0 * (s - 0.4) / h;
+        let mut m = Metrics::default();
+        m.peak_of_cubic(y(0.0), dy(0.0), y(1.0), dy(1.0), h);
+        assert!((m.y_max.unwrap() - 2.0).abs() < 1e-14);
+        // sin over a step of 0.3 around its top at pi/2: the Hermite cubic's maximum is within
+        // h^4/384 of 1 (the interpolation error bound)
+        let (t0, h): (f64, f64) = (1.4, 0.3);
+        let mut m = Metrics::default();
+        m.peak_of_cubic(t0.sin(), t0.cos(), (t0 + h).sin(), (t0 + h).cos(), h);
+        let top = m.y_max.unwrap();
+        assert!(
+            (1.0 - top).abs() < h.powi(4) / 384.0 && 1.0 - top != 0.0,
+            "{top}"
+        );
+        // monotone inside the step, or a minimum only: nothing recorded
+        let mut m = Metrics::default();
+        m.peak_of_cubic(0.0, 1.0, 1.0, 1.0, 1.0);
+        m.peak_of_cubic(1.0, -1.0, 1.0, 1.0, 1.0);
+        assert_eq!(m.y_max, None);
     }
 
     #[test]

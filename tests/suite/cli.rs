@@ -829,7 +829,7 @@ fn bad_input_catalogue() {
                 "1e12",
             ],
             2,
-            "1.0000e14 samples",
+            "1.0000e15 samples",
         ),
         (
             vec![

@@ -65,36 +65,36 @@ fn doubled_steps_keep_the_integrals_of_the_fixed_step() {
             }
             let p = ise_parseval(&c, &g, input).unwrap();
             let ise = r.ise.unwrap();
-            // the default step's own accuracy (about 1e-5) with or without doubling
+            // the default step's own accuracy (about 1e-6) with or without doubling
             assert!(
-                close(ise, p, 1e-4),
+                close(ise, p, 1e-5),
                 "{g:?} {input:?}: ISE {ise} against Parseval {p}"
             );
             let ise_f = f.ise.unwrap();
             assert!(
-                close(ise, ise_f, 1e-4),
+                close(ise, ise_f, 1e-6),
                 "{g:?} {input:?}: ISE {ise} against {ise_f}"
             );
-            // the settling test ends both runs where the error is below 1e-4 of its peak, so the
-            // IAE and ITAE tails agree to that order
+            // the settling test ends both runs where the error is below 1e-6 of its peak, and
+            // the tails beyond are estimated from the last slope: IAE and ITAE agree to ~1e-6
             let (iae, iae_f) = (r.iae.unwrap(), f.iae.unwrap());
             assert!(
-                close(iae, iae_f, 2e-4),
+                close(iae, iae_f, 1e-5),
                 "{g:?} {input:?}: IAE {iae} against {iae_f}"
             );
             let (itae, itae_f) = (r.itae.unwrap(), f.itae.unwrap());
             assert!(
-                close(itae, itae_f, 3e-3),
+                close(itae, itae_f, 1e-4),
                 "{g:?} {input:?}: ITAE {itae} against {itae_f}"
             );
             if input == StepInput::Setpoint {
                 let (o, o_f) = (r.overshoot.unwrap(), f.overshoot.unwrap());
                 assert!(
-                    (o - o_f).abs() <= 2e-4 * (1.0 + o_f),
+                    (o - o_f).abs() <= 1e-6 * (1.0 + o_f),
                     "{g:?}: overshoot {o} against {o_f}"
                 );
                 let (ts, ts_f) = (r.settling_time.unwrap(), f.settling_time.unwrap());
-                assert!(close(ts, ts_f, 1e-3), "{g:?}: settling {ts} against {ts_f}");
+                assert!(close(ts, ts_f, 1e-5), "{g:?}: settling {ts} against {ts_f}");
             }
         }
     }
@@ -138,4 +138,64 @@ fn a_noisy_or_fixed_horizon_run_keeps_its_step_and_a_recorded_one_its_numbers() 
     assert!(tr.t.windows(2).all(|w| w[1] > w[0]));
     assert!((tr.t[r.steps] - r.horizon).abs() < 1e-9 * r.horizon);
     assert!(r.steps < (r.horizon / r.dt) as usize, "the step doubled");
+}
+
+/// Loops whose default-step ISE missed the Parseval ISE before the step rules were revised
+/// (issue 12): the old relative error is in each comment. The causes: a load step into a plant
+/// of relative degree 1 makes dy/dt jump, which the derivative filter turns into a fast
+/// exponential in u (resolved only for set-point kicks before), and a slow plant whose step was
+/// floored at slow/20000, far above its derivative filter. `ise_parseval` is an independent
+/// frequency-domain integral; its own accuracy is about 6e-6 on a set-point derivative kick.
+#[test]
+fn the_default_step_meets_the_parseval_ise_where_it_used_to_miss() {
+    let cases = [
+        // 6.4e-4: a lag of 1000 s, kc = 445, filter 0.044 s, step floored at 0.05 s
+        (
+            "exp(-s)/(1+1000*s)",
+            "pid:kc=445.371659051,ti=3.73050414215,td=0.439300612195,n=10",
+            StepInput::Setpoint,
+        ),
+        // 5.5e-5: unstable FOPDT, load
+        (
+            "exp(-0.1s)/(s-1)",
+            "pid:kc=10.4428254785,ti=0.1963009365,td=0.0478843350828,n=10",
+            StepInput::Load,
+        ),
+        // 4.6e-5: FOPDT, load
+        (
+            "exp(-s)/(s+1)",
+            "pid:kc=1.05901954254,ti=0.857373509407,td=0.428373793683,n=10",
+            StepInput::Load,
+        ),
+        // 2.4e-5 (3.4e-5 with the step rules of the first doubling): integrating, load
+        (
+            "exp(-0.5s)/s",
+            "pid:kc=1.59139155147,ti=0.975377968731,td=0.232218309655,n=10",
+            StepInput::Load,
+        ),
+        // 2.2e-5: unstable FOPDT, set point with c = 0 (no kick from r, one from dy/dt)
+        (
+            "exp(-0.4s)/(s-1)",
+            "pid:kc=2.259387990950883,ti=1.4538317303821604,td=0.1942986015794405,n=10,c=0",
+            StepInput::Setpoint,
+        ),
+        // 1.4e-5: a rational controller with a fast pole (0.0072 s), load
+        (
+            "exp(-0.1s)/(s-1)",
+            "tf:(0.4725424822477599*s^2 + 12.08771198092241*s + 38.60275511044183)/(0.007162107341524376*s^2 + s)",
+            StepInput::Load,
+        ),
+    ];
+    for (g, c, input) in cases {
+        let g = Plant::parse(g).unwrap();
+        let c = Controller::parse(c).unwrap();
+        let r = simulate(&c, &g, input, &SimSettings::default()).unwrap();
+        let p = ise_parseval(&c, &g, input).unwrap();
+        let ise = r.ise.unwrap();
+        assert!(
+            close(ise, p, 1e-5),
+            "{g:?} {input:?}: ISE {ise} against Parseval {p} ({:.1e})",
+            (ise - p).abs() / p
+        );
+    }
 }
