@@ -857,6 +857,11 @@ impl Metrics {
     /// the largest interior maximum of the cubic Hermite interpolant (the same cubic as the
     /// mid-step error), accurate to `O(h^4)` where the parabola through three points is `O(h^3)`.
     fn peak_of_cubic(&mut self, y0: f64, dy0: f64, y1: f64, dy1: f64, h: f64) {
+        // the Hermite basis of the slopes is at most 4/27 in size: no maximum above this bound
+        let bound = y0.max(y1) + 4.0 / 27.0 * h * (dy0.abs() + dy1.abs());
+        if self.y_max.is_some_and(|m| bound <= m) {
+            return;
+        }
         // p(s) = y0 + b s + c s^2 + d s^3 on s in [0, 1]
         let b = h * dy0;
         let c = 3.0 * (y1 - y0) - 2.0 * h * dy0 - h * dy1;
@@ -1314,9 +1319,12 @@ impl StepRun<'_> {
                 self.m.last_outside_band = t + band_exit(e, e_mid, e_end, band, dt);
             }
             self.m.add_step(t, dt, e, e_mid, e_end, self.s.tise_power);
-            match slopes {
-                Some((d0, d1)) => self.m.peak_of_cubic(r_val - e, -d0, r_val - e_end, -d1, dt),
-                None => self.m.peak_inside(r_val - e, r_val - e_mid, r_val - e_end),
+            // the largest y inside the step (only a set-point step reports it, as the overshoot)
+            if self.input == StepInput::Setpoint {
+                match slopes {
+                    Some((d0, d1)) => self.m.peak_of_cubic(r_val - e, -d0, r_val - e_end, -d1, dt),
+                    None => self.m.peak_inside(r_val - e, r_val - e_mid, r_val - e_end),
+                }
             }
             std::mem::swap(&mut z, &mut z_next);
             n_prev = nk;
@@ -1454,6 +1462,17 @@ mod doubling_tests {
         assert!(
             (1.0 - top).abs() < h.powi(4) / 384.0 && 1.0 - top != 0.0,
             "{top}"
+        );
+        // the slope's Hermite basis s (1 - s)^2 peaks at 4/27 (s = 1/3): the skip bound is tight
+        let mut m = Metrics {
+            y_max: Some(4.0 / 27.0 - 1e-9),
+            ..Default::default()
+        };
+        m.peak_of_cubic(0.0, 1.0, 0.0, 0.0, 1.0);
+        assert!(
+            (m.y_max.unwrap() - 4.0 / 27.0).abs() < 1e-15,
+            "{:?}",
+            m.y_max
         );
         // monotone inside the step, or a minimum only: nothing recorded
         let mut m = Metrics::default();
