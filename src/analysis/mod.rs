@@ -590,6 +590,12 @@ pub fn ise_parseval(c: &Controller, g: &Plant, input: StepInput) -> Result<f64, 
         }
         a = b;
     }
+    // a set-point error jumps to e(0+) = 1 through a strictly proper plant, so |E|^2 = 1/w^2
+    // + O(1/w^3) far out: its remainder beyond the last panel is 1/a (with a delay the panels
+    // above stop at 200,000 x 0.25/theta, where 1/a is still ~1e-5 theta of the sum)
+    if input == StepInput::Setpoint && g.tf.relative_degree().is_some_and(|d| d >= 1) {
+        sum += 1.0 / a;
+    }
     Ok(sum / std::f64::consts::PI)
 }
 

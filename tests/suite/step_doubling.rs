@@ -67,7 +67,7 @@ fn doubled_steps_keep_the_integrals_of_the_fixed_step() {
             let ise = r.ise.unwrap();
             // the default step's own accuracy (about 1e-6) with or without doubling
             assert!(
-                close(ise, p, 1e-5),
+                close(ise, p, 2e-6),
                 "{g:?} {input:?}: ISE {ise} against Parseval {p}"
             );
             let ise_f = f.ise.unwrap();
@@ -145,7 +145,8 @@ fn a_noisy_or_fixed_horizon_run_keeps_its_step_and_a_recorded_one_its_numbers() 
 /// of relative degree 1 makes dy/dt jump, which the derivative filter turns into a fast
 /// exponential in u (resolved only for set-point kicks before), and a slow plant whose step was
 /// floored at slow/20000, far above its derivative filter. `ise_parseval` is an independent
-/// frequency-domain integral; its own accuracy is about 6e-6 on a set-point derivative kick.
+/// frequency-domain integral (its set-point tail was cut 6e-6 short with a delay before the
+/// analytic remainder 1/w^2 was added).
 #[test]
 fn the_default_step_meets_the_parseval_ise_where_it_used_to_miss() {
     let cases = [
@@ -193,7 +194,7 @@ fn the_default_step_meets_the_parseval_ise_where_it_used_to_miss() {
         let p = ise_parseval(&c, &g, input).unwrap();
         let ise = r.ise.unwrap();
         assert!(
-            close(ise, p, 1e-5),
+            close(ise, p, 2e-6),
             "{g:?} {input:?}: ISE {ise} against Parseval {p} ({:.1e})",
             (ise - p).abs() / p
         );
