@@ -219,3 +219,401 @@ fn delayed_output(x: &Experiment, k: &Poly, ws: f64, l: f64) -> f64 {
         .sum::<f64>()
         * dt
 }
+
+#[cfg(test)]
+pub(super) mod tests {
+    use super::*;
+
+    /// `d^d/ds^d [s^N (1 - s)^N]` at `s` from the binomial expansion
+    /// `sum_k C(N, k) (-1)^k s^(N + k)`, differentiated term by term; `d = -1` is the
+    /// antiderivative vanishing at 0 (`s^(N + k + 1)/(N + k + 1)`).
+    pub(in crate::ident) fn base_deriv(big_n: usize, d: i32, s: f64) -> f64 {
+        let mut binom = 1.0;
+        let mut sum = 0.0;
+        for k in 0..=big_n {
+            if k > 0 {
+                binom *= (big_n - k + 1) as f64 / k as f64;
+            }
+            let p = (big_n + k) as i32;
+            // falling factorial p (p - 1) .. (p - d + 1), or 1/(p + 1) for d = -1
+            let coef = if d < 0 {
+                1.0 / (p + 1) as f64
+            } else {
+                (0..d).map(|r| (p - r) as f64).product::<f64>()
+            };
+            if p - d >= 0 {
+                let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                sum += sign * binom * coef * s.powi(p - d);
+            }
+        }
+        sum
+    }
+
+    /// `int_0^1 s^N (1 - s)^N e^(beta s) ds` from the series of the exponential and the Beta
+    /// integrals `int s^(N+k) (1-s)^N = (N+k)! N!/(2N+k+1)!`.
+    pub(in crate::ident) fn beta_exp(big_n: usize, beta: f64) -> f64 {
+        let nf = big_n as f64;
+        // (N! N!)/(2N + 1)!
+        let mut term = (1..=big_n)
+            .map(|r| r as f64 / (nf + r as f64))
+            .product::<f64>()
+            / (2.0 * nf + 1.0);
+        let mut sum = term;
+        for k in 0..200 {
+            term *= beta / (k + 1) as f64 * (nf + k as f64 + 1.0) / (2.0 * nf + k as f64 + 2.0);
+            sum += term;
+        }
+        sum
+    }
+
+    /// A record on `t = 0, dt, ..`: `y(t)` given, the relay switching list, u held from it.
+    pub(in crate::ident) fn record(
+        dt: f64,
+        n: usize,
+        switches: &[(f64, f64)],
+        y: impl Fn(f64) -> f64,
+    ) -> Experiment {
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * dt).collect();
+        let u = t.iter().map(|&ti| level_at(switches, ti)).collect();
+        Experiment {
+            y: t.iter().map(|&ti| y(ti)).collect(),
+            t,
+            u,
+            switches: switches.to_vec(),
+            dt,
+            hysteresis: None,
+            square: None,
+        }
+    }
+
+    /// The input level at `t` (0 before the first switch).
+    pub(in crate::ident) fn level_at(switches: &[(f64, f64)], t: f64) -> f64 {
+        switches
+            .iter()
+            .take_while(|s| s.0 <= t)
+            .last()
+            .map_or(0.0, |s| s.1)
+    }
+
+    /// Relay switchings between samples: up at 0, then alternating every `half` s (`half` a
+    /// little off the grid), levels `hi`/`lo`.
+    pub(in crate::ident) fn relay_switches(
+        half: f64,
+        count: usize,
+        hi: f64,
+        lo: f64,
+    ) -> Vec<(f64, f64)> {
+        (0..count)
+            .map(|k| (k as f64 * half, if k % 2 == 0 { hi } else { lo }))
+            .collect()
+    }
+
+    /// The exact response of `y' + a y = b u(t - theta)` from rest (u piecewise constant).
+    pub(in crate::ident) fn first_order(
+        a: f64,
+        b: f64,
+        theta: f64,
+        sw: &[(f64, f64)],
+        t: f64,
+    ) -> f64 {
+        let (mut y, mut tp, mut lev) = (0.0, 0.0, 0.0);
+        for &(ts, next) in sw {
+            let ts = ts + theta;
+            if ts > t {
+                break;
+            }
+            if ts > tp {
+                let g = b * lev / a;
+                y = g + (y - g) * (-a * (ts - tp)).exp();
+                tp = ts;
+            }
+            lev = next;
+        }
+        let g = b * lev / a;
+        g + (y - g) * (-a * (t - tp)).exp()
+    }
+
+    #[test]
+    fn kernels_are_the_derivatives_of_the_binomial_base() {
+        for (nn, q) in [(2, 0), (1, 1), (3, 2), (0, 1)] {
+            let ks = kernels(nn, q);
+            assert_eq!(ks.len(), nn + 2);
+            let big_n = nn + q + 1;
+            for s in [0.0, 0.13, 0.5, 0.77, 1.0] {
+                for (i, k) in ks.iter().enumerate() {
+                    let d = q as i32 + i as i32 - 1;
+                    let want = base_deriv(big_n, d, s);
+                    assert!(
+                        (k.eval(s) - want).abs() < 1e-9,
+                        "nn {nn} q {q} i {i} s {s}: {} vs {want}",
+                        k.eval(s)
+                    );
+                }
+            }
+        }
+        // the antiderivative at 1 for q = 0: Beta(N+1, N+1) = N!^2/(2N+1)!, 1/140 for N = 3
+        assert!((kernels(2, 0)[0].eval(1.0) - 1.0 / 140.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn window_geometry_by_hand() {
+        // dt 0.1, 201 samples; L = 4 (40 samples), step 1 (10 samples), first at 0.5 (sample 5):
+        // windows start at samples 5, 15, .., 155 (start + 40 < 201), 16 of them
+        let sw = relay_switches(3.03, 7, 1.0, -1.0);
+        let x = record(0.1, 201, &sw, |t| t);
+        let tr = Transform {
+            q: 0,
+            window: 4.0,
+            step: 1.0,
+            start: 0.5,
+            integrator: false,
+            drop_a0: false,
+            noise_var: 0.0,
+            inner_gain: 0.0,
+        };
+        let w = windows(&x, 2, &tr);
+        assert_eq!(w.nn, 2);
+        assert!((w.l - 4.0).abs() < 1e-12);
+        assert_eq!(w.t0.len(), 16);
+        for (k, t0) in w.t0.iter().enumerate() {
+            assert!((t0 - (0.5 + k as f64)).abs() < 1e-9, "{k}: {t0}");
+        }
+        // an integrator adds one to the order; a tiny window is 8 samples; a start before the
+        // record is its first sample; a step below dt is one sample
+        let tr2 = Transform {
+            window: 0.05,
+            step: 0.01,
+            start: -3.0,
+            integrator: true,
+            ..tr
+        };
+        let w2 = windows(&x, 1, &tr2);
+        assert_eq!(w2.nn, 2);
+        assert!((w2.l - 0.8).abs() < 1e-12);
+        assert_eq!(w2.t0.len(), 201 - 8);
+        assert_eq!(w2.t0[0], 0.0);
+        assert!((w2.t0[7] - 0.7).abs() < 1e-12);
+        // a window of 4.25 s is 42 samples (half 21.25 rounds to 21)
+        let w3 = windows(
+            &x,
+            1,
+            &Transform {
+                window: 4.25,
+                step: 3.0,
+                start: 0.0,
+                ..tr
+            },
+        );
+        assert!((w3.l - 4.2).abs() < 1e-12);
+        assert_eq!(w3.t0.len(), 6); // 0, 30, .., 150: start + 42 < 201
+    }
+
+    #[test]
+    fn output_transforms_of_an_exponential_match_the_beta_series() {
+        // y = e^(alpha t): Y_i = int_0^L phi^(i) y = (-alpha)^i int phi y (by parts), and
+        // int_0^L K(tau/L) e^(alpha (t0 + tau)) dtau = L^q (-alpha)^q L e^(alpha t0) S(N, alpha L)
+        for (alpha, q, n) in [(-0.3, 0, 2), (0.2, 1, 1), (-0.5, 2, 1)] {
+            let dt = 0.01;
+            let x = record(dt, 3001, &relay_switches(2.003, 10, 1.0, -1.0), |t| {
+                (alpha * t).exp()
+            });
+            let tr = Transform {
+                q,
+                window: 6.0,
+                step: 2.5,
+                start: 1.0,
+                integrator: false,
+                drop_a0: false,
+                noise_var: 0.0,
+                inner_gain: 0.0,
+            };
+            let w = windows(&x, n, &tr);
+            let l = w.l;
+            let big_n = n + q + 1;
+            assert_eq!(w.t0.len(), 10); // starts 1, 3.5, .., 23.5 (+ 6 < 30)
+            for (k, t0) in w.t0.iter().enumerate() {
+                let base = l.powi(q as i32)
+                    * (-alpha).powi(q as i32)
+                    * l
+                    * (alpha * t0).exp()
+                    * beta_exp(big_n, alpha * l);
+                for i in 0..=n {
+                    let want = (-alpha).powi(i as i32) * base;
+                    let got = w.y[k][i];
+                    assert!(
+                        (got - want).abs() < 1e-7 * want.abs().max(1e-3),
+                        "alpha {alpha} q {q} window {k} i {i}: {got} vs {want}"
+                    );
+                    // the noise vectors give the same number as a dot product with the samples
+                    let first = (t0 / dt).round() as usize;
+                    let dot: f64 = w.c[i].iter().zip(&x.y[first..]).map(|(a, b)| a * b).sum();
+                    assert!((dot - got).abs() < 1e-12 * got.abs().max(1e-3));
+                }
+            }
+        }
+    }
+
+    /// `U_j = int_0^L phi^(j)(tau) u(ws + tau) dtau`, summed piece by piece from the kernel's
+    /// antiderivative (`base_deriv` of order q + j - 1).
+    fn u_ref(sw: &[(f64, f64)], big_n: usize, q: usize, j: usize, ws: f64, l: f64) -> f64 {
+        let f = |s: f64| base_deriv(big_n, q as i32 + j as i32 - 1, s);
+        let mut cuts = vec![0.0];
+        cuts.extend(
+            sw.iter()
+                .map(|s| (s.0 - ws) / l)
+                .filter(|s| *s > 0.0 && *s < 1.0),
+        );
+        cuts.push(1.0);
+        let sum: f64 = cuts
+            .windows(2)
+            .map(|c| level_at(sw, ws + 0.5 * (c[0] + c[1]) * l) * (f(c[1]) - f(c[0])))
+            .sum();
+        sum * l.powi(1 - j as i32)
+    }
+
+    #[test]
+    fn input_transforms_are_exact_for_the_switching_list() {
+        let dt = 0.01;
+        // levels 1.5/-0.5 (biased), switchings off the grid; theta puts the first windows
+        // before the first switch (u = 0 there)
+        let sw = relay_switches(1.737, 20, 1.5, -0.5);
+        let x = record(dt, 3001, &sw, |t| (0.3 * t).sin());
+        for (q, n, m, theta, integrator, drop_a0) in [
+            (0, 2, 1, 0.83, false, false),
+            (1, 1, 1, 0.0, false, true),
+            (0, 1, 0, 2.2, true, false),
+            (2, 2, 2, 1.3, false, false),
+        ] {
+            let tr = Transform {
+                q,
+                window: 4.0,
+                step: 0.7,
+                start: 0.0,
+                integrator,
+                drop_a0,
+                noise_var: 0.0,
+                inner_gain: 0.0,
+            };
+            let w = windows(&x, n, &tr);
+            let rows = build_rows(&x, &w, m, theta, integrator, drop_a0, 0.0);
+            let nn = w.nn;
+            let lo = usize::from(integrator || drop_a0);
+            let big_n = nn + q + 1;
+            assert_eq!(rows.phi.len(), w.t0.len());
+            for (k, row) in rows.phi.iter().enumerate() {
+                assert_eq!(row.len(), nn - lo + m + 1);
+                let sg = |i: usize| if i % 2 == 0 { 1.0 } else { -1.0 };
+                for i in lo..nn {
+                    assert_eq!(row[i - lo], -sg(i) * w.y[k][i]);
+                }
+                assert_eq!(rows.r[k], sg(nn) * w.y[k][nn]);
+                for j in 0..=m {
+                    let want = sg(j) * u_ref(&sw, big_n, q, j, w.t0[k] - theta, w.l);
+                    let got = row[nn - lo + j];
+                    assert!(
+                        (got - want).abs() < 1e-10 * (1.0 + want.abs()),
+                        "q {q} theta {theta} window {k} j {j}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rows_of_a_first_order_response_hold_the_true_parameters() {
+        // y' + 0.4 y = 0.8 u(t - 1.1) from rest: every row satisfies phi . (a0, b0) = r,
+        // -a0 Y0 + b0 U0 = -Y1 (integration by parts; the kernel removes the initial state)
+        let (a0, b0, theta) = (0.4, 0.8, 1.1);
+        let sw = relay_switches(2.513, 16, 1.0, -1.0);
+        let x = record(0.005, 8001, &sw, |t| first_order(a0, b0, theta, &sw, t));
+        let tr = Transform {
+            q: 0,
+            window: 5.0,
+            step: 1.3,
+            start: 0.4,
+            integrator: false,
+            drop_a0: false,
+            noise_var: 0.0,
+            inner_gain: 0.0,
+        };
+        let w = windows(&x, 1, &tr);
+        let rows = build_rows(&x, &w, 0, theta, false, false, 0.0);
+        assert!(rows.phi.len() > 20);
+        for (row, r) in rows.phi.iter().zip(&rows.r) {
+            let e = row[0] * a0 + row[1] * b0 - r;
+            // Simpson's error at the kinks of y (y' jumps at the delayed switchings)
+            assert!(e.abs() < 1e-5 * r.abs().max(row[1].abs()), "{e} of {r}");
+        }
+        // at a wrong delay the rows do not hold
+        let off = build_rows(&x, &w, 0, theta + 0.2, false, false, 0.0);
+        let worst = off
+            .phi
+            .iter()
+            .zip(&off.r)
+            .map(|(row, r)| (row[0] * a0 + row[1] * b0 - r).abs())
+            .fold(0.0, f64::max);
+        assert!(worst > 1e-3, "{worst}");
+    }
+
+    /// `int_0^L phi^(j)(tau) y(ws + tau) dtau` with `y = 0` before 0, by Simpson on 20000
+    /// intervals of the part inside the record.
+    fn yd_ref(y: &dyn Fn(f64) -> f64, big_n: usize, q: usize, j: usize, ws: f64, l: f64) -> f64 {
+        let a = ws.max(0.0);
+        let b = ws + l;
+        let m = 20000;
+        let h = (b - a) / m as f64;
+        let f = |t: f64| base_deriv(big_n, (q + j) as i32, (t - ws) / l) * y(t);
+        let mut s = f(a) + f(b);
+        for k in 1..m {
+            s += f(a + k as f64 * h) * if k % 2 == 1 { 4.0 } else { 2.0 };
+        }
+        s * h / 3.0 * l.powi(-(j as i32))
+    }
+
+    #[test]
+    fn inner_loop_rows_take_the_delayed_output_by_quadrature() {
+        // the plant input K (v - y)(t - theta): U_j(v) exact, the output part by the
+        // trapezoidal rule on the samples, y = 0 before the record (windows starting before 0:
+        // y = t^2 e^(-t/5) starts smoothly); the rule is O(dt^2) where K^(j) does not vanish
+        // to high order at the window's end
+        let dt = 0.01;
+        let sw = relay_switches(1.911, 20, 1.0, -1.0);
+        let yf = |t: f64| {
+            if t < 0.0 {
+                0.0
+            } else {
+                t * t * (-t / 5.0).exp()
+            }
+        };
+        let x = record(dt, 2001, &sw, yf);
+        let (kg, theta) = (0.7, 1.234);
+        for (q, n, m) in [(0, 1, 1), (1, 2, 2)] {
+            let tr = Transform {
+                q,
+                window: 3.0,
+                step: 0.9,
+                start: 0.0,
+                integrator: false,
+                drop_a0: false,
+                noise_var: 0.0,
+                inner_gain: kg,
+            };
+            let w = windows(&x, n, &tr);
+            let rows = build_rows(&x, &w, m, theta, false, false, kg);
+            let big_n = w.nn + q + 1;
+            for (k, row) in rows.phi.iter().enumerate() {
+                let ws = w.t0[k] - theta;
+                for j in 0..=m {
+                    let sg = if j % 2 == 0 { 1.0 } else { -1.0 };
+                    let uj = u_ref(&sw, big_n, q, j, ws, w.l);
+                    let want = sg * kg * (uj - yd_ref(&yf, big_n, q, j, ws, w.l));
+                    let got = row[n + j];
+                    assert!(
+                        (got - want).abs() < 2e-5 * (1.0 + want.abs()),
+                        "q {q} window {k} (ws {ws}) j {j}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+}
