@@ -306,3 +306,289 @@ fn parse_square_comment(rest: &str) -> Option<SquareParams> {
         kick_time: get("kick_time").unwrap_or(0.0),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(n: usize, dt: f64) -> Vec<f64> {
+        (0..n).map(|i| i as f64 * dt).collect()
+    }
+
+    /// A relay on `y = sin t` with hysteresis eps (`e = -y`): low when y rises through eps
+    /// (`t = asin eps + 2 pi k`), high when it falls through -eps (`t = pi + asin eps + 2 pi k`);
+    /// u logged from the first sample at or after each instant. Returns (t, u, y, instants).
+    fn sine_relay(dt: f64, n: usize, eps: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+        let t = grid(n, dt);
+        let y: Vec<f64> = t.iter().map(|v| v.sin()).collect();
+        let mut inst = Vec::new();
+        for k in 0..10 {
+            let base = 2.0 * std::f64::consts::PI * k as f64 + eps.asin();
+            inst.push(base);
+            inst.push(base + std::f64::consts::PI);
+        }
+        let inst: Vec<f64> = inst
+            .into_iter()
+            .filter(|s| *s > 0.0 && *s < t[n - 1])
+            .collect();
+        let u = t
+            .iter()
+            .map(|&ti| {
+                let k = inst.iter().filter(|&&s| s <= ti).count();
+                if k % 2 == 0 {
+                    1.0
+                } else {
+                    -1.0
+                }
+            })
+            .collect();
+        (t, u, y, inst)
+    }
+
+    #[test]
+    fn switch_instants_are_recovered_between_the_samples() {
+        for eps in [0.0, 0.1] {
+            let (t, u, y, inst) = sine_relay(0.05, 400, eps);
+            let x =
+                Experiment::from_record(t.clone(), u.clone(), y.clone(), Some(eps), false).unwrap();
+            assert_eq!(x.switches.len(), inst.len() + 1);
+            assert_eq!(x.switches[0], (0.0, 1.0));
+            for (k, (s, want)) in x.switches[1..].iter().zip(&inst).enumerate() {
+                // the cubic through four samples of sin: error ~ dt^4/24 ~ 3e-7
+                assert!(
+                    (s.0 - want).abs() < 2e-6,
+                    "eps {eps} switch {k}: {} vs {want}",
+                    s.0
+                );
+                assert_eq!(s.1, if k % 2 == 0 { -1.0 } else { 1.0 });
+            }
+            assert!((x.dt - 0.05).abs() < 1e-15);
+            assert_eq!(x.t, t);
+            assert_eq!(x.hysteresis, Some(eps));
+            // a relay deciding at the samples keeps the logged instants
+            let s = Experiment::from_record(t.clone(), u.clone(), y, Some(eps), true).unwrap();
+            for (sw, want) in s.switches[1..].iter().zip(&inst) {
+                assert_eq!(sw.0, t[(want / 0.05).ceil() as usize]);
+            }
+        }
+    }
+
+    #[test]
+    fn switch_instant_at_a_sample_and_without_a_crossing() {
+        // y linear, 0.25 per sample (dyadic: exact): rising, y[10] = 0.5 exactly, then falling
+        // from sample 21 on; u logged low on samples 11..=30. The cubic through four samples of
+        // a line is the line, and at a sample it is that sample exactly.
+        let dt = 0.5;
+        let t = grid(40, dt);
+        let ramp = |top: f64| -> Vec<f64> {
+            (0..40)
+                .map(|i| {
+                    if i <= 20 {
+                        0.25 * (i as f64 - 8.0)
+                    } else {
+                        0.25 * (top - i as f64)
+                    }
+                })
+                .collect()
+        };
+        let u: Vec<f64> = (0..40)
+            .map(|i| if (11..=30).contains(&i) { -1.0 } else { 1.0 })
+            .collect();
+        // hysteresis 0.5: to low where y reaches +0.5 (exactly at the step's start, sample 10);
+        // to high where y reaches -0.5: with y = 0.25 (32 - i) that is sample 34, outside the
+        // step [30, 31] (y 0.5, 0.25): no crossing, the middle of the step
+        let x =
+            Experiment::from_record(t.clone(), u.clone(), ramp(32.0), Some(0.5), false).unwrap();
+        assert_eq!(x.switches[1], (t[10], -1.0));
+        assert_eq!(x.switches[2], (0.5 * (t[30] + t[31]), 1.0));
+        // with y = 0.25 (29 - i) it reaches -0.5 exactly at the step's end, sample 31
+        let x2 =
+            Experiment::from_record(t.clone(), u.clone(), ramp(29.0), Some(0.5), false).unwrap();
+        assert_eq!(x2.switches[2], (t[31], 1.0));
+        // without hysteresis the threshold is 0, which y crossed at sample 8, before the step
+        // [10, 11]: its middle; and 0 is crossed inside [30, 31] by 0.25 (30.6 - i), at 30.6
+        let x3 = Experiment::from_record(t.clone(), u, ramp(30.6), None, false).unwrap();
+        assert_eq!(x3.switches[1].0, 0.5 * (t[10] + t[11]));
+        assert!(
+            (x3.switches[2].0 - 30.6 * dt).abs() < 1e-12,
+            "{:?}",
+            x3.switches[2]
+        );
+    }
+
+    #[test]
+    fn records_are_checked() {
+        let t = grid(30, 0.1);
+        let u: Vec<f64> = (0..30)
+            .map(|i| if (i / 5) % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let y: Vec<f64> = t.iter().map(|v| v.sin()).collect();
+        assert!(Experiment::from_columns(t.clone(), u.clone(), y.clone()).is_ok());
+        let short =
+            |k: usize| Experiment::from_columns(t[..k].to_vec(), u[..k].to_vec(), y[..k].to_vec());
+        assert!(matches!(short(19), Err(IdentError::Data(_))));
+        assert!(short(20).is_ok());
+        assert!(Experiment::from_columns(t.clone(), u[..29].to_vec(), y.clone()).is_err());
+        assert!(Experiment::from_columns(t.clone(), u.clone(), y[..29].to_vec()).is_err());
+        for col in 0..3 {
+            let mut c = [t.clone(), u.clone(), y.clone()];
+            c[col][7] = f64::NAN;
+            let [a, b, d] = c;
+            let e = Experiment::from_columns(a, b, d).unwrap_err();
+            assert!(e.to_string().contains("row 8"), "{e}");
+        }
+        let mut tb = t.clone();
+        tb[12] = tb[11];
+        let e = Experiment::from_columns(tb, u.clone(), y.clone()).unwrap_err();
+        assert!(e.to_string().contains("row 13"), "{e}");
+        // one switching only (two entries) is not a relay test; two are
+        let one: Vec<f64> = (0..30).map(|i| if i < 15 { 1.0 } else { -1.0 }).collect();
+        assert!(Experiment::from_columns(t.clone(), one, y.clone()).is_err());
+        let two: Vec<f64> = (0..30)
+            .map(|i| if (10..20).contains(&i) { -1.0 } else { 1.0 })
+            .collect();
+        assert_eq!(
+            Experiment::from_columns(t, two, y).unwrap().switches.len(),
+            3
+        );
+    }
+
+    #[test]
+    fn a_non_uniform_record_is_resampled() {
+        // dt 0.125 (exact) with two samples moved (median 0.125); y = 2 t + 1 interpolates exactly
+        let mut t = grid(30, 0.125);
+        t[5] = 0.66;
+        t[17] = 2.08;
+        let u: Vec<f64> = (0..30)
+            .map(|i| if (i / 4) % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let y: Vec<f64> = t.iter().map(|v| 2.0 * v + 1.0).collect();
+        let x = Experiment::from_record(t.clone(), u.clone(), y, None, true).unwrap();
+        assert_eq!(x.dt, 0.125);
+        assert_eq!(x.t.len(), 30); // floor(29 dt/dt) + 1
+        for k in 0..30 {
+            let tk = k as f64 * x.dt;
+            assert!((x.t[k] - tk).abs() < 1e-12);
+            assert!((x.y[k] - (2.0 * tk + 1.0)).abs() < 1e-12, "{k}");
+            // u held: the last original sample at or before tk
+            let j = t.iter().rposition(|&v| v <= tk + 1e-12).unwrap();
+            assert_eq!(x.u[k], u[j], "{k}");
+        }
+        // within 0.1 % of the median the record is kept as it is
+        let mut t2 = grid(30, 0.125);
+        t2[5] += 0.00005;
+        let x2 = Experiment::from_record(t2.clone(), u.clone(), t2.clone(), None, true).unwrap();
+        assert_eq!(x2.t, t2);
+        let mut t3 = grid(30, 0.125);
+        t3[5] += 0.0002;
+        let x3 = Experiment::from_record(t3.clone(), u, t3.clone(), None, true).unwrap();
+        assert_ne!(x3.t, t3);
+    }
+
+    #[test]
+    fn held_input_counts_levels() {
+        let x = |levels: &[f64]| Experiment {
+            t: vec![],
+            u: vec![],
+            y: vec![],
+            switches: levels.iter().map(|v| (0.0, *v)).collect(),
+            dt: 1.0,
+            hysteresis: None,
+            square: None,
+        };
+        assert!(!x(&[1.0, -1.0, 1.0, -1.0]).held_input());
+        assert!(x(&[1.0, -1.0, 0.5]).held_input());
+        assert!(!x(&[1.0]).held_input());
+    }
+
+    #[test]
+    fn noise_level_from_fourth_differences() {
+        // alternating +-s: every fourth difference is 16 s; a cubic adds nothing
+        let s = 0.03;
+        let y: Vec<f64> = (0..50)
+            .map(|i| {
+                let t = i as f64 * 0.1;
+                s * if i % 2 == 0 { 1.0 } else { -1.0 } + 0.3 * t * t * t - t
+            })
+            .collect();
+        let want = 16.0 * s / 0.6745 / 70f64.sqrt();
+        assert!(
+            (noise_std(&y) - want).abs() < 1e-9 * want,
+            "{}",
+            noise_std(&y)
+        );
+        // an impulse: |d| = 1, 4, 6, 4, 1, 0 -> sorted 0 1 1 4 4 6, the median (index 3) is 4
+        let mut imp = vec![0.0; 10];
+        imp[4] = 1.0;
+        let want = 4.0 / 0.6745 / 70f64.sqrt();
+        assert!((noise_std(&imp) - want).abs() < 1e-12);
+        assert_eq!(noise_std(&[1.0, 2.0, 5.0, 1.0]), 0.0);
+        assert!(noise_std(&[1.0, 2.0, 5.0, 1.0, 3.0]) > 0.0);
+    }
+
+    #[test]
+    fn csv_with_comments_and_columns_in_any_order() {
+        let mut text = String::from("# relay test, hysteresis = 0.1, decision = sampled\n# square kq = 2, umax = 50, kick = 0.05\n\ny, t ,U\n");
+        let (t, u, y, _) = sine_relay(0.05, 400, 0.1);
+        for i in 0..400 {
+            text.push_str(&format!("{}, {}, {}\n", y[i], t[i], u[i]));
+        }
+        let x = read_csv(&text).unwrap();
+        assert_eq!(x.hysteresis, Some(0.1));
+        assert_eq!(x.y, y);
+        assert_eq!(x.u, u);
+        // sampled: the logged instants
+        let first = u.iter().position(|v| *v < 0.0).unwrap();
+        assert_eq!(x.switches[1], (t[first], -1.0));
+        assert_eq!(
+            x.square,
+            Some(SquareParams {
+                kq: 2.0,
+                bias: 0.0,
+                umax: 50.0,
+                kick: 0.05,
+                kick_time: 0.0
+            })
+        );
+        // without the comments: no hysteresis, recovered instants, no square element
+        let plain: String = text.lines().skip(3).map(|l| format!("{l}\n")).collect();
+        let x = read_csv(&plain).unwrap();
+        assert_eq!(x.hysteresis, None);
+        assert_eq!(x.square, None);
+        assert!(x.switches[1].0 < t[first]);
+        // a square comment without umax is not one
+        let nok = text.replace("umax = 50, ", "");
+        assert_eq!(read_csv(&nok).unwrap().square, None);
+        let full = text.replace(
+            "# square kq = 2,",
+            "# square kq = 2, bias = 0.5, kick_time = 3,",
+        );
+        assert_eq!(
+            read_csv(&full).unwrap().square,
+            Some(SquareParams {
+                kq: 2.0,
+                bias: 0.5,
+                umax: 50.0,
+                kick: 0.05,
+                kick_time: 3.0
+            })
+        );
+        // errors
+        assert!(read_csv("# only\n\n")
+            .unwrap_err()
+            .to_string()
+            .contains("empty"));
+        assert!(read_csv("t, u\n1, 2\n")
+            .unwrap_err()
+            .to_string()
+            .contains("'y'"));
+        assert!(read_csv("t, u, y\n1, 2\n")
+            .unwrap_err()
+            .to_string()
+            .contains("row 2: missing y"));
+        assert!(read_csv("t, u, y\n0, 1, 0\n1, x, 2\n")
+            .unwrap_err()
+            .to_string()
+            .contains("row 3: u = 'x'"));
+    }
+}

@@ -451,3 +451,282 @@ pub fn identify_joint_with(
         .map_err(|e| IdentError::Data(format!("the fitted model is not valid: {e}")))?;
     Ok((plant, fit))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::relay::{relay_experiment, Relay, RelayExperiment};
+
+    const BIASED: Relay = Relay {
+        high: 1.2,
+        low: -0.8,
+        hysteresis: 0.0,
+    };
+
+    /// A noise-free relay record of `g` (relay + integrator with `integrator`), dt 0.01.
+    fn rec(g: &str, integrator: bool, duration: f64) -> Experiment {
+        let p = Plant::parse(g).unwrap();
+        let e = RelayExperiment {
+            relay: BIASED,
+            integrator,
+            duration,
+            dt: 0.01,
+            noise_std: 0.0,
+            seed: 1,
+            load: None,
+            sampled: false,
+        };
+        let r = relay_experiment(&p, &e).unwrap();
+        Experiment::from_columns(r.t, r.u, r.y).unwrap()
+    }
+
+    fn settings(order: Option<usize>, numerator: Option<usize>) -> IdentSettings {
+        IdentSettings {
+            order,
+            delay: None,
+            q: 0,
+            trim: false,
+            integrator: false,
+            bias_compensation: true,
+            numerator,
+        }
+    }
+
+    #[test]
+    fn actual_length_is_an_even_number_of_samples() {
+        assert!((actual_length(1.0, 0.01) - 1.0).abs() < 1e-12);
+        // 101.3 samples: half 50.65 rounds to 51, 102 samples
+        assert!((actual_length(1.013, 0.01) - 1.02).abs() < 1e-12);
+        // at least 8 samples
+        assert!((actual_length(0.01, 0.01) - 0.08).abs() < 1e-12);
+        assert!((actual_length(0.25, 0.125) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn structures_are_checked() {
+        assert_eq!(
+            structures(&settings(None, None)).unwrap(),
+            vec![(1, 0), (2, 0), (2, 1), (3, 0), (3, 1)]
+        );
+        assert_eq!(
+            structures(&settings(Some(2), Some(1))).unwrap(),
+            vec![(2, 1)]
+        );
+        assert_eq!(structures(&settings(Some(4), None)).unwrap(), vec![(4, 0)]);
+        assert_eq!(structures(&settings(Some(1), None)).unwrap(), vec![(1, 0)]);
+        for s in [
+            settings(Some(0), None),
+            settings(Some(5), None),
+            settings(Some(2), Some(2)),
+            settings(None, Some(0)),
+        ] {
+            assert!(
+                matches!(structures(&s), Err(IdentError::Invalid(_))),
+                "{s:?}"
+            );
+        }
+    }
+
+    fn figures(period: f64) -> RelayFigures {
+        RelayFigures {
+            amplitude: 1.0,
+            period,
+            ultimate_frequency: 2.0 * std::f64::consts::PI / period,
+            ultimate_gain: 1.27,
+            static_gain: None,
+            integrating: false,
+            relay_amplitude: 1.0,
+            relay_bias: 0.0,
+            cycles: 7,
+            point_phase_deg: -180.0,
+            ultimate_gain_corrected: 1.27,
+        }
+    }
+
+    /// 101 samples 0.1 s apart from `t0`: `y = 0` for the first 2 s, then 10 per second, plus
+    /// an alternating `+- s`.
+    fn ramp(s: f64, t0: f64) -> Experiment {
+        let t: Vec<f64> = (0..101).map(|i| t0 + i as f64 * 0.1).collect();
+        let y = (0..101)
+            .map(|i| {
+                let tt = i as f64 * 0.1;
+                (if tt > 2.0 { 10.0 * (tt - 2.0) } else { 0.0 })
+                    + s * if i % 2 == 0 { 1.0 } else { -1.0 }
+            })
+            .collect();
+        Experiment {
+            t,
+            u: vec![0.0; 101],
+            y,
+            switches: vec![(t0, 1.0)],
+            dt: 0.1,
+            hysteresis: None,
+            square: None,
+        }
+    }
+
+    #[test]
+    fn delay_bound_by_hand() {
+        // ymax 80: the threshold 1.6 is passed first at t = 2.2 (y = 2); + P/4, at most 0.6 P
+        let x = ramp(0.0, 0.0);
+        assert!((delay_bound(&x, &figures(10.0)) - 4.7).abs() < 1e-12);
+        assert!((delay_bound(&x, &figures(5.0)) - 3.0).abs() < 1e-12);
+        // the time is the record's: starting at 3 s it is 5.2 + 20/4
+        assert!((delay_bound(&ramp(0.0, 3.0), &figures(20.0)) - 10.2).abs() < 1e-12);
+        // +-0.5 noise: sigma = 16 0.5/(0.6745 sqrt 70), 4 sigma = 5.69 > 1.6: the first sample
+        // above is t = 2.6 (6.5; t = 2.5 is 4.5)
+        let sigma = 8.0 / 0.6745 / 70f64.sqrt();
+        assert!((noise_std(&ramp(0.5, 0.0).y) - sigma).abs() < 1e-12);
+        assert!((delay_bound(&ramp(0.5, 0.0), &figures(10.0)) - 5.1).abs() < 1e-12);
+        // nothing above the threshold: one period, capped at 0.6 P
+        let mut flat = ramp(0.0, 0.0);
+        flat.y.iter_mut().for_each(|v| *v = 0.0);
+        assert!((delay_bound(&flat, &figures(10.0)) - 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn transform_settings_of_a_record() {
+        let o = IdentOptions::default();
+        let mut s = settings(Some(2), None);
+        s.q = 2;
+        let x = ramp(0.5, 3.0);
+        let tr = transform_for(&x, &s, &o, 4.0);
+        let sigma = noise_std(&x.y);
+        assert_eq!(
+            tr,
+            Transform {
+                q: 2,
+                window: 4.0,
+                step: 0.5,
+                start: 3.0,
+                integrator: false,
+                drop_a0: false,
+                noise_var: sigma * sigma,
+                inner_gain: 0.0,
+            }
+        );
+        s.integrator = true;
+        assert!(transform_for(&x, &s, &o, 4.0).integrator);
+        s.integrator = false;
+        // no compensation: when not asked for, with an inner loop, or below 1e-4 of the peak
+        // (s = 1e-4: sigma 2.8e-4 < 8e-3)
+        s.bias_compensation = false;
+        assert_eq!(transform_for(&x, &s, &o, 4.0).noise_var, 0.0);
+        s.bias_compensation = true;
+        let inner = IdentOptions {
+            inner_gain: Some(2.0),
+            ..o.clone()
+        };
+        let ti = transform_for(&x, &s, &inner, 4.0);
+        assert_eq!((ti.noise_var, ti.inner_gain), (0.0, 2.0));
+        assert_eq!(transform_for(&ramp(1e-4, 3.0), &s, &o, 4.0).noise_var, 0.0);
+        // sigma 2.8e-3 against 80 * 1e-4 = 8e-3 (no), 2.8e-2 (yes)
+        assert_eq!(transform_for(&ramp(1e-3, 3.0), &s, &o, 4.0).noise_var, 0.0);
+        assert!(transform_for(&ramp(1e-2, 3.0), &s, &o, 4.0).noise_var > 0.0);
+    }
+
+    #[test]
+    fn identify_a_first_order_plant_exactly() {
+        let x = rec("exp(-0.5s)/(s+1)", false, 40.0);
+        let r = identify(&x, &settings(None, None)).unwrap();
+        // the noise floor picks the smallest structure, exact: A = s + 1, B = 1, theta 0.5
+        assert_eq!((r.fit.n, r.fit.m), (1, 0));
+        assert!(
+            (r.fit.a[0] - 1.0).abs() < 1e-3 && (r.fit.b[0] - 1.0).abs() < 1e-3,
+            "{:?}",
+            r.fit
+        );
+        assert!((r.fit.theta - 0.5).abs() < 1e-3);
+        assert!((r.plant.static_gain().unwrap() - 1.0).abs() < 1e-3);
+        // every structure is a candidate, with AIC = (span/P) ln J + 2 (n + m + 2)
+        assert_eq!(r.candidates.len(), 5);
+        let q_eff = (x.t[x.t.len() - 1] - x.t[0]) / r.relay.period;
+        for c in &r.candidates {
+            let want = q_eff * c.loss.max(1e-300).ln() + 2.0 * (c.n + c.m + 2) as f64;
+            assert!((c.aic - want).abs() < 1e-9 * want.abs(), "{c:?}");
+        }
+        assert_eq!(r.candidates[0].theta, r.fit.theta);
+        assert!(r.atv.is_some());
+        assert_eq!(r.noise_std, noise_std(&x.y));
+        // the report: one period
+        let p = r.relay.period;
+        assert_eq!(r.windows.choice, "P");
+        assert_eq!(r.windows.length, actual_length(p, x.dt));
+        assert_eq!(r.windows.periods, actual_length(p, x.dt) / p);
+        assert!((r.windows.step - (p / 8.0 / x.dt).round() * x.dt).abs() < 1e-12);
+        assert!(r.windows.candidates.is_empty());
+        // a fixed order takes that structure
+        let r2 = identify(&x, &settings(Some(2), Some(1))).unwrap();
+        assert_eq!((r2.fit.n, r2.fit.m), (2, 1));
+        assert_eq!(r2.candidates.len(), 1);
+    }
+
+    #[test]
+    fn window_choices_and_inner_gain_checks() {
+        let x = rec("exp(-0.5s)/(s+1)", false, 40.0);
+        let s = settings(Some(1), None);
+        let with = |window, inner_gain| IdentOptions { window, inner_gain };
+        let r = identify_with(&x, &s, &with(WindowChoice::Value(3.2), None)).unwrap();
+        assert_eq!(r.windows.choice, "value");
+        assert!((r.windows.length - 3.2).abs() < 1e-12);
+        assert!((r.windows.periods - 3.2 / r.relay.period).abs() < 1e-12);
+        assert!((r.windows.step - 0.4).abs() < 1e-12);
+        assert!(r.windows.reason.contains("L = 3.2 s"));
+        assert!((r.fit.theta - 0.5).abs() < 1e-3);
+        let span = x.t[x.t.len() - 1] - x.t[0];
+        for l in [0.0, -1.0, f64::NAN, f64::INFINITY, span] {
+            let e = identify_with(&x, &s, &with(WindowChoice::Value(l), None));
+            assert!(matches!(e, Err(IdentError::Invalid(_))), "{l}");
+        }
+        assert!(identify_with(&x, &s, &with(WindowChoice::Value(0.9 * span), None)).is_err());
+        // auto: four lengths, the smallest |J| x condition
+        let a = identify_with(&x, &s, &with(WindowChoice::Auto, None)).unwrap();
+        assert_eq!(a.windows.choice, "auto");
+        let c = &a.windows.candidates;
+        assert_eq!(c.len(), 4);
+        let p = a.relay.period;
+        for (k, f) in WINDOW_FACTORS.iter().enumerate() {
+            assert_eq!(c[k].length, actual_length(f * p, x.dt));
+            assert_eq!(c[k].periods, actual_length(f * p, x.dt) / p);
+            assert_eq!(c[k].score, c[k].loss.abs() * c[k].condition);
+        }
+        let best = c.iter().min_by(|u, v| u.score.total_cmp(&v.score)).unwrap();
+        assert_eq!(a.windows.length, best.length);
+        assert_eq!(a.fit.loss, best.loss);
+        assert!(c.iter().any(|v| v.score != best.score));
+        // the inner gain must be finite, non-zero, and not with a relay + integrator test
+        for k in [0.0, f64::NAN, f64::INFINITY] {
+            let e = identify_with(&x, &s, &with(WindowChoice::Period, Some(k)));
+            assert!(matches!(e, Err(IdentError::Invalid(_))), "{k}");
+        }
+        let mut si = s.clone();
+        si.integrator = true;
+        let e = identify_with(&x, &si, &with(WindowChoice::Period, Some(1.0)));
+        assert!(matches!(e, Err(IdentError::Invalid(_))));
+        assert!(identify_with(&x, &s, &with(WindowChoice::Period, Some(1.0))).is_ok());
+    }
+
+    #[test]
+    fn joint_fit_of_a_plain_and_an_integrator_record() {
+        let g = "exp(-0.5s)/(s+1)";
+        let (plain, integ) = (rec(g, false, 40.0), rec(g, true, 60.0));
+        let (m, fit) = identify_joint(&plain, &integ, 1).unwrap();
+        assert!(
+            (fit.a[0] - 1.0).abs() < 1e-3 && (fit.b[0] - 1.0).abs() < 1e-3,
+            "{fit:?}"
+        );
+        assert!((fit.theta - 0.5).abs() < 1e-3);
+        assert!(fit.loss < 1e-8);
+        assert!((m.static_gain().unwrap() - 1.0).abs() < 1e-3);
+        assert_eq!(fit.rows_used, fit.rows_total);
+        assert!(fit.rows_used > 100);
+        let (_, f2) = identify_joint_with(&plain, &integ, 2, 1).unwrap();
+        assert_eq!((f2.n, f2.m, f2.a.len(), f2.b.len()), (2, 1, 2, 2));
+        for (n, k) in [(0, 0), (4, 0), (2, 2)] {
+            assert!(matches!(
+                identify_joint_with(&plain, &integ, n, k),
+                Err(IdentError::Invalid(_))
+            ));
+        }
+    }
+}

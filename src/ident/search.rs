@@ -163,3 +163,248 @@ pub(super) fn refit_integrating(
         chosen
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::transform::tests::{first_order, record, relay_switches};
+    use super::*;
+
+    fn tr(q: usize) -> Transform {
+        Transform {
+            q,
+            window: 5.0,
+            step: 1.3,
+            start: 0.4,
+            integrator: false,
+            drop_a0: false,
+            noise_var: 0.0,
+            inner_gain: 0.0,
+        }
+    }
+
+    fn settings(delay: Option<f64>, trim: bool) -> IdentSettings {
+        IdentSettings {
+            order: Some(1),
+            delay,
+            q: 0,
+            trim,
+            integrator: false,
+            bias_compensation: false,
+            numerator: None,
+        }
+    }
+
+    /// y' + 0.4 y = 0.8 u(t - theta) from rest, plus `d` from t = 20.03 s on.
+    fn fo_record(theta: f64, d: f64) -> Experiment {
+        let sw = relay_switches(2.513, 16, 1.0, -1.0);
+        let s2 = sw.clone();
+        record(0.005, 8001, &sw, move |t| {
+            first_order(0.4, 0.8, theta, &s2, t) + if t >= 20.03 { d } else { 0.0 }
+        })
+    }
+
+    #[test]
+    fn delay_scan_finds_an_off_grid_delay() {
+        // theta_max 3: grid step 0.05; 1.1234 lies 0.0234 from the nearest grid point
+        for (theta, theta_max) in [(1.1234, 3.0), (0.013, 3.0), (1.1234, 1.13)] {
+            let x = fo_record(theta, 0.0);
+            let f = scan_delay(&x, 1, 0, &tr(0), theta_max, None).unwrap();
+            assert!((f.theta - theta).abs() < 1e-4, "{theta}: {}", f.theta);
+            assert!(
+                (f.a[0] - 0.4).abs() < 1e-4 && (f.b[0] - 0.8).abs() < 1e-4,
+                "{f:?}"
+            );
+        }
+        // no window fits in the record: no fit at any delay
+        let x = fo_record(1.0, 0.0);
+        let long = Transform {
+            window: 100.0,
+            ..tr(0)
+        };
+        assert!(scan_delay(&x, 1, 0, &long, 3.0, None).is_none());
+    }
+
+    #[test]
+    fn fit_structure_with_a_fixed_delay_and_with_trimming() {
+        let x = fo_record(1.1234, 0.0);
+        let f = fit_structure(&x, &settings(Some(0.9), false), &tr(0), 3.0, 1, 0).unwrap();
+        assert_eq!(f.theta, 0.9);
+        let g = fit_structure(&x, &settings(None, false), &tr(0), 3.0, 1, 0).unwrap();
+        assert!((g.theta - 1.1234).abs() < 1e-4);
+        // an exact record is at the rounding floor: trimming keeps every window
+        let h = fit_structure(&x, &settings(None, true), &tr(1), 3.0, 1, 0).unwrap();
+        assert_eq!(h.rows_used, h.rows_total);
+        // a load step of 0.5 at 20.03 s: q = 1 removes it from the windows after it, the
+        // windows across it are trimmed, and the model comes back
+        let xd = fo_record(1.1234, 0.5);
+        for delay in [None, Some(1.1234)] {
+            let plain = fit_structure(&xd, &settings(delay, false), &tr(1), 3.0, 1, 0).unwrap();
+            let trimmed = fit_structure(&xd, &settings(delay, true), &tr(1), 3.0, 1, 0).unwrap();
+            let err = |f: &Fit| (f.a[0] - 0.4).abs().max((f.b[0] - 0.8).abs());
+            assert!(err(&plain) > 1e-2, "{plain:?}");
+            assert!(err(&trimmed) < 1e-4, "{trimmed:?}");
+            assert!((trimmed.theta - 1.1234).abs() < 1e-4);
+            // windows of 5 s starting every 1.3 s hold 20.03 s: 4 of them
+            assert_eq!(trimmed.rows_total - trimmed.rows_used, 4, "{trimmed:?}");
+            assert!(trimmed.loss < 1e-9);
+        }
+    }
+
+    fn fit(n: usize, a: Vec<f64>, b: Vec<f64>, theta: f64, loss: f64) -> Fit {
+        Fit {
+            n,
+            m: b.len() - 1,
+            theta,
+            a,
+            b,
+            loss,
+            rows_used: 20,
+            rows_total: 20,
+            condition: 10.0,
+        }
+    }
+
+    fn cand(f: &Fit, aic: f64) -> Candidate {
+        Candidate {
+            n: f.n,
+            m: f.m,
+            theta: f.theta,
+            loss: f.loss,
+            aic,
+        }
+    }
+
+    #[test]
+    fn order_selection_by_hand() {
+        // period 10: a pole beyond 50/min(10, theta + 10) = 5 rad/s is spurious
+        let f1 = fit(1, vec![0.5], vec![1.0], 1.0, 1e-3); // pole -0.5
+        let f2 = fit(2, vec![0.5, 1.5], vec![1.0], 1.0, 1e-8); // poles -1, -0.5
+        let f3 = fit(2, vec![36.0, 12.5], vec![1.0], 1.0, 1e-9); // poles -4.5, -8 (spurious)
+        let f4 = fit(2, vec![0.5, 1.5], vec![1.0, 1.004], 1.0, 1e-10); // zero -0.996 on the pole -1
+        let f5 = fit(2, vec![0.5, 1.5], vec![1.0, 1.0 / 0.98], 1.0, 2e-10); // zero -0.98: 2 % away
+        let cands = |fs: &[&Fit], aic: &[f64]| -> Vec<Candidate> {
+            fs.iter().zip(aic).map(|(f, a)| cand(f, *a)).collect()
+        };
+        let pick = |fs: &[&Fit], aic: &[f64], noisy: bool| {
+            let v: Vec<Fit> = fs.iter().map(|f| (*f).clone()).collect();
+            select_order(&v, &cands(fs, aic), noisy, 10.0)
+        };
+        // noise-free: the first at the floor (1e-7) that is not spurious
+        assert_eq!(pick(&[&f1, &f3, &f4, &f2, &f5], &[0.0; 5], false), f2);
+        assert_eq!(pick(&[&f1, &f3, &f4, &f5, &f2], &[0.0; 5], false), f5);
+        // a loss of exactly 1e-7 is at the floor
+        let f6 = fit(1, vec![0.5], vec![1.0], 1.0, 1e-7);
+        assert_eq!(pick(&[&f6, &f2], &[5.0, 1.0], false), f6);
+        // none at the floor, or noisy: the smallest AIC among the non-spurious
+        assert_eq!(pick(&[&f1, &f3, &f2], &[-3.0, -9.0, -5.0], true), f2);
+        assert_eq!(pick(&[&f1, &f3, &f2], &[-6.0, -9.0, -5.0], true), f1);
+        assert_eq!(pick(&[&f2, &f1], &[-6.0, -7.0], true), f1);
+        // the band: with theta 0 the bound is 50/min(10, 10) = 5; with period 100 and theta
+        // 1 it is 50/min(100, 101) = 0.5, so f2 (pole 1) is spurious there and f1 (0.5) not
+        let v = vec![f2.clone(), f1.clone()];
+        assert_eq!(
+            select_order(&v, &cands(&[&f2, &f1], &[-9.0, -1.0]), true, 100.0),
+            f1
+        );
+        let f7 = fit(1, vec![4.9], vec![1.0], 0.0, 1e-3); // pole 4.9 < 5
+        let f8 = fit(1, vec![5.1], vec![1.0], 0.0, 1e-3); // pole 5.1 > 5
+        assert_eq!(pick(&[&f8, &f7], &[-9.0, -1.0], true), f7);
+        // theta enters the bound only below the period: theta + period = 10.5 > 10 = period
+        let f9 = fit(1, vec![4.9], vec![1.0], 0.5, 1e-3);
+        assert_eq!(pick(&[&f8, &f9], &[-9.0, -1.0], true), f9);
+        // all spurious: the first
+        assert_eq!(pick(&[&f3, &f8], &[0.0, -1.0], true), f3);
+    }
+
+    fn figures(integrating: bool) -> RelayFigures {
+        RelayFigures {
+            amplitude: 1.0,
+            period: 5.0,
+            ultimate_frequency: 1.2566,
+            ultimate_gain: 1.27,
+            static_gain: None,
+            integrating,
+            relay_amplitude: 1.0,
+            relay_bias: 0.0,
+            cycles: 7,
+            point_phase_deg: -180.0,
+            ultimate_gain_corrected: 1.27,
+        }
+    }
+
+    #[test]
+    fn integrating_refit_when_a0_is_negligible_or_the_relay_says_so() {
+        // y' = 0.6 u(t - 0.7): the refit with a_0 = 0 gives 0.6/s
+        let sw = relay_switches(2.513, 16, 1.0, -1.0);
+        let x = record(0.005, 8001, &sw, |t| {
+            let (mut y, mut tp, mut lev) = (0.0, 0.0, 0.0);
+            for &(ts, next) in &sw {
+                if ts + 0.7 > t {
+                    break;
+                }
+                y += 0.6 * lev * (ts + 0.7 - tp);
+                tp = ts + 0.7;
+                lev = next;
+            }
+            y + 0.6 * lev * (t - tp)
+        });
+        let t = tr(0);
+        let chosen = fit(1, vec![2e-4], vec![0.61], 0.69, 1e-6);
+        for delay in [None, Some(0.7)] {
+            let f = refit_integrating(
+                &x,
+                &settings(delay, false),
+                &t,
+                &figures(false),
+                3.0,
+                chosen.clone(),
+            );
+            assert_eq!(f.a, vec![0.0]);
+            assert!(
+                (f.b[0] - 0.6).abs() < 1e-5 && (f.theta - 0.7).abs() < 1e-4,
+                "{f:?}"
+            );
+        }
+        // a_0 not negligible (1e-3 of max(1, |a_1|, ..)): kept, unless the relay says integrating
+        let big = fit(1, vec![2e-3], vec![0.61], 0.69, 1e-6);
+        assert_eq!(
+            refit_integrating(
+                &x,
+                &settings(None, false),
+                &t,
+                &figures(false),
+                3.0,
+                big.clone()
+            ),
+            big
+        );
+        let f = refit_integrating(
+            &x,
+            &settings(None, false),
+            &t,
+            &figures(true),
+            3.0,
+            big.clone(),
+        );
+        assert_eq!(f.a, vec![0.0]);
+        // 2e-3 is below 1e-3 |a_1| for a_1 = 3 (n = 2, fixed delay)
+        let two = fit(2, vec![2e-3, 3.0], vec![0.61], 0.7, 1e-6);
+        let f = refit_integrating(
+            &x,
+            &settings(Some(0.7), false),
+            &t,
+            &figures(false),
+            3.0,
+            two.clone(),
+        );
+        assert_eq!(f.a[0], 0.0);
+        assert_eq!(f.a.len(), 2);
+        // an integrator test is not refit
+        let mut s = settings(None, false);
+        s.integrator = true;
+        assert_eq!(
+            refit_integrating(&x, &s, &t, &figures(true), 3.0, chosen.clone()),
+            chosen
+        );
+    }
+}

@@ -406,6 +406,12 @@ pub(super) mod tests {
         );
         assert!((w3.l - 4.2).abs() < 1e-12);
         assert_eq!(w3.t0.len(), 6); // 0, 30, .., 150: start + 42 < 201
+                                    // a record starting at t = 7: the first window at 7.5 is sample 5 again
+        let mut late = x.clone();
+        late.t.iter_mut().for_each(|t| *t += 7.0);
+        let w4 = windows(&late, 2, &Transform { start: 7.5, ..tr });
+        assert_eq!(w4.t0.len(), 16);
+        assert!((w4.t0[0] - 7.5).abs() < 1e-9 && (w4.t0[15] - 22.5).abs() < 1e-9);
     }
 
     #[test]
@@ -474,9 +480,11 @@ pub(super) mod tests {
     #[test]
     fn input_transforms_are_exact_for_the_switching_list() {
         let dt = 0.01;
-        // levels 1.5/-0.5 (biased), switchings off the grid; theta puts the first windows
-        // before the first switch (u = 0 there)
-        let sw = relay_switches(1.737, 20, 1.5, -0.5);
+        // three levels 1.5, -0.5, 0.7 in turn (a held input), switchings off the grid; theta
+        // puts the first windows before the first switch (u = 0 there)
+        let sw: Vec<(f64, f64)> = (0..20)
+            .map(|k| (k as f64 * 1.737, [1.5, -0.5, 0.7][k % 3]))
+            .collect();
         let x = record(dt, 3001, &sw, |t| (0.3 * t).sin());
         for (q, n, m, theta, integrator, drop_a0) in [
             (0, 2, 1, 0.83, false, false),
@@ -522,9 +530,10 @@ pub(super) mod tests {
     #[test]
     fn rows_of_a_first_order_response_hold_the_true_parameters() {
         // y' + 0.4 y = 0.8 u(t - 1.1) from rest: every row satisfies phi . (a0, b0) = r,
-        // -a0 Y0 + b0 U0 = -Y1 (integration by parts; the kernel removes the initial state)
+        // -a0 Y0 + b0 U0 = -Y1 (integration by parts; the kernel removes the initial state);
+        // the last switch is at 17.6 s, so the windows from 18.7 s on start after it
         let (a0, b0, theta) = (0.4, 0.8, 1.1);
-        let sw = relay_switches(2.513, 16, 1.0, -1.0);
+        let sw = relay_switches(2.513, 8, 1.0, -1.0);
         let x = record(0.005, 8001, &sw, |t| first_order(a0, b0, theta, &sw, t));
         let tr = Transform {
             q: 0,
@@ -555,12 +564,20 @@ pub(super) mod tests {
         assert!(worst > 1e-3, "{worst}");
     }
 
-    /// `int_0^L phi^(j)(tau) y(ws + tau) dtau` with `y = 0` before 0, by Simpson on 20000
+    /// `int_0^L phi^(j)(tau) y(ws + tau) dtau` with `y = 0` before `start`, by Simpson on 4000
     /// intervals of the part inside the record.
-    fn yd_ref(y: &dyn Fn(f64) -> f64, big_n: usize, q: usize, j: usize, ws: f64, l: f64) -> f64 {
-        let a = ws.max(0.0);
+    fn yd_ref(
+        y: &dyn Fn(f64) -> f64,
+        big_n: usize,
+        q: usize,
+        j: usize,
+        ws: f64,
+        l: f64,
+        start: f64,
+    ) -> f64 {
+        let a = ws.max(start);
         let b = ws + l;
-        let m = 20000;
+        let m = 4000;
         let h = (b - a) / m as f64;
         let f = |t: f64| base_deriv(big_n, (q + j) as i32, (t - ws) / l) * y(t);
         let mut s = f(a) + f(b);
@@ -573,11 +590,10 @@ pub(super) mod tests {
     #[test]
     fn inner_loop_rows_take_the_delayed_output_by_quadrature() {
         // the plant input K (v - y)(t - theta): U_j(v) exact, the output part by the
-        // trapezoidal rule on the samples, y = 0 before the record (windows starting before 0:
-        // y = t^2 e^(-t/5) starts smoothly); the rule is O(dt^2) where K^(j) does not vanish
-        // to high order at the window's end
-        let dt = 0.01;
-        let sw = relay_switches(1.911, 20, 1.0, -1.0);
+        // trapezoidal rule on the samples, y = 0 before the record (windows starting before
+        // it: y = t^2 e^(-t/5) from the record's start starts smoothly); the rule is O(dt^2)
+        // where K^(j) does not vanish to high order at the window's end. Records starting at
+        // t = 0, 3 and -3 s, and one 200 times slower (dt = 2 s) starting at 600 s.
         let yf = |t: f64| {
             if t < 0.0 {
                 0.0
@@ -585,33 +601,42 @@ pub(super) mod tests {
                 t * t * (-t / 5.0).exp()
             }
         };
-        let x = record(dt, 2001, &sw, yf);
-        let (kg, theta) = (0.7, 1.234);
-        for (q, n, m) in [(0, 1, 1), (1, 2, 2)] {
-            let tr = Transform {
-                q,
-                window: 3.0,
-                step: 0.9,
-                start: 0.0,
-                integrator: false,
-                drop_a0: false,
-                noise_var: 0.0,
-                inner_gain: kg,
-            };
-            let w = windows(&x, n, &tr);
-            let rows = build_rows(&x, &w, m, theta, false, false, kg);
-            let big_n = w.nn + q + 1;
-            for (k, row) in rows.phi.iter().enumerate() {
-                let ws = w.t0[k] - theta;
-                for j in 0..=m {
-                    let sg = if j % 2 == 0 { 1.0 } else { -1.0 };
-                    let uj = u_ref(&sw, big_n, q, j, ws, w.l);
-                    let want = sg * kg * (uj - yd_ref(&yf, big_n, q, j, ws, w.l));
-                    let got = row[n + j];
-                    assert!(
-                        (got - want).abs() < 2e-5 * (1.0 + want.abs()),
-                        "q {q} window {k} (ws {ws}) j {j}: {got} vs {want}"
-                    );
+        for (shift, c) in [(0.0, 1.0), (3.0, 1.0), (-3.0, 1.0), (600.0, 200.0)] {
+            let (dt, kg, theta) = (0.01 * c, 0.7, 1.234 * c);
+            let sw: Vec<(f64, f64)> = relay_switches(1.911 * c, 20, 1.0, -1.0)
+                .iter()
+                .map(|s| (s.0 + shift, s.1))
+                .collect();
+            let mut x = record(dt, 2001, &sw, |t| yf(t / c));
+            x.t.iter_mut().for_each(|t| *t += shift);
+            let y_abs = |t: f64| yf((t - shift) / c);
+            for (q, n, m) in [(0, 1, 1), (1, 2, 2)] {
+                let tr = Transform {
+                    q,
+                    window: 3.0 * c,
+                    step: 0.9 * c,
+                    start: shift,
+                    integrator: false,
+                    drop_a0: false,
+                    noise_var: 0.0,
+                    inner_gain: kg,
+                };
+                let w = windows(&x, n, &tr);
+                let rows = build_rows(&x, &w, m, theta, false, false, kg);
+                let big_n = w.nn + q + 1;
+                assert!(rows.phi.len() > 15);
+                for (k, row) in rows.phi.iter().enumerate() {
+                    let ws = w.t0[k] - theta;
+                    for j in 0..=m {
+                        let sg = if j % 2 == 0 { 1.0 } else { -1.0 };
+                        let uj = u_ref(&sw, big_n, q, j, ws, w.l);
+                        let want = sg * kg * (uj - yd_ref(&y_abs, big_n, q, j, ws, w.l, shift));
+                        let got = row[n + j];
+                        assert!(
+                            (got - want).abs() < 2e-5 * (1.0 + want.abs()),
+                            "shift {shift} q {q} window {k} (ws {ws}) j {j}: {got} vs {want}"
+                        );
+                    }
                 }
             }
         }
