@@ -641,4 +641,43 @@ pub(super) mod tests {
             }
         }
     }
+
+    #[test]
+    fn delayed_output_is_the_sum_over_the_samples_inside_the_window() {
+        // brute force: every sample with 0 < s < 1, for records starting at 0, 3 and -3 s with
+        // dt 0.01, 2 and 3.7 s (coarse samples against a window of 16 s), and window starts
+        // before, across and inside the record (0.05 L: inside the first sample step for dt 2
+        // and 3.7)
+        let k = Poly::new(vec![0.0, 2.0, -6.0, 4.0]); // K' of s^2 (1 - s)^2
+        for (t0, dt) in [(0.0, 0.01), (3.0, 2.0), (-3.0, 3.7), (3.0, 0.01)] {
+            let n = 60;
+            let t: Vec<f64> = (0..n).map(|i| t0 + i as f64 * dt).collect();
+            let y: Vec<f64> = t.iter().map(|v| 1.0 + (0.3 * v).sin()).collect();
+            let x = Experiment {
+                t: t.clone(),
+                u: vec![0.0; n],
+                y: y.clone(),
+                switches: vec![(t0, 1.0)],
+                dt,
+                hysteresis: None,
+                square: None,
+            };
+            let l = 16.0 * dt.max(0.1);
+            for f in [-0.9, -0.3, 0.0, 0.05, 0.17, 0.4, 0.63, 1.0, 2.5, 7.3, 20.0] {
+                let ws = t0 + f * l;
+                let want: f64 = (0..n)
+                    .filter_map(|i| {
+                        let s = (t[i] - ws) / l;
+                        (s > 0.0 && s < 1.0).then(|| k.eval(s) * y[i])
+                    })
+                    .sum::<f64>()
+                    * dt;
+                let got = delayed_output(&x, &k, ws, l);
+                assert!(
+                    (got - want).abs() <= 1e-13 * (1.0 + want.abs()),
+                    "t0 {t0} dt {dt} ws {ws}: {got} vs {want}"
+                );
+            }
+        }
+    }
 }
