@@ -625,5 +625,20 @@ mod tests {
         let t2 = tr(false, false, 1e9);
         let (g, _) = fit_at(&x, &w, 1, 0, theta, &t2, None).unwrap();
         assert_eq!(g.a, vec![xp[0]]);
+        // with a_0 dropped (and with the integrator) the compensated columns start at a_1
+        // (lo_a = 1): here n = 2, the columns a_1, b_0
+        for (integrator, drop) in [(false, true), (true, false)] {
+            let t3 = tr(integrator, drop, s2);
+            let w3 = windows(&x, 2, &t3);
+            let (f3, _) = fit_at(&x, &w3, 2, 0, theta, &t3, None).unwrap();
+            let rows = build_rows(&x, &w3, 0, theta, integrator, drop, 0.0);
+            let keep = vec![true; rows.r.len()];
+            let (xb, _) = solve_bc(&w3, 1, &rows.phi, &rows.r, &keep, s2).unwrap();
+            let (x0, _) = solve_bc(&w3, 0, &rows.phi, &rows.r, &keep, s2).unwrap();
+            let na = if integrator { 2 } else { 1 };
+            assert_eq!(f3.a[f3.a.len() - na..], xb[..na]);
+            assert_eq!(f3.b, xb[na..]);
+            assert!((xb[0] - x0[0]).abs() > 1e-12, "{xb:?} {x0:?}");
+        }
     }
 }

@@ -281,7 +281,8 @@ mod tests {
         let f2 = fit(2, vec![0.5, 1.5], vec![1.0], 1.0, 1e-8); // poles -1, -0.5
         let f3 = fit(2, vec![36.0, 12.5], vec![1.0], 1.0, 1e-9); // poles -4.5, -8 (spurious)
         let f4 = fit(2, vec![0.5, 1.5], vec![1.0, 1.004], 1.0, 1e-10); // zero -0.996 on the pole -1
-        let f5 = fit(2, vec![0.5, 1.5], vec![1.0, 1.0 / 0.98], 1.0, 2e-10); // zero -0.98: 2 % away
+                                                                       // zero -0.51: 2 % from the pole -0.5 (more than 1 %; and less than 1e-2/0.5 = 2e-2)
+        let f5 = fit(2, vec![0.5, 1.5], vec![1.0, 1.0 / 0.51], 1.0, 2e-10);
         let cands = |fs: &[&Fit], aic: &[f64]| -> Vec<Candidate> {
             fs.iter().zip(aic).map(|(f, a)| cand(f, *a)).collect()
         };
