@@ -447,10 +447,14 @@ mod tests {
         let two: Vec<f64> = (0..30)
             .map(|i| if (10..20).contains(&i) { -1.0 } else { 1.0 })
             .collect();
-        assert_eq!(
-            Experiment::from_columns(t, two, y).unwrap().switches.len(),
-            3
-        );
+        let x2 = Experiment::from_columns(t.clone(), two, y.clone()).unwrap();
+        assert_eq!(x2.switches.len(), 3);
+        // a switch logged at the last sample: the cubic through the three samples there
+        let mut last = u.clone();
+        last[29] = -last[28];
+        let x = Experiment::from_columns(t.clone(), last, y).unwrap();
+        let s = x.switches[x.switches.len() - 1].0;
+        assert!(s >= t[28] && s <= t[29], "{s}");
     }
 
     #[test]
@@ -483,6 +487,26 @@ mod tests {
         t3[5] += 0.0002;
         let x3 = Experiment::from_record(t3.clone(), u, t3.clone(), None, true).unwrap();
         assert_ne!(x3.t, t3);
+        // only the longest step too long (a missing sample, in a record from t = 2) or only
+        // the shortest too short (an extra sample): both are resampled onto the dt grid
+        let lin = |t: &[f64]| -> Vec<f64> { t.iter().map(|v| 2.0 * v + 1.0).collect() };
+        let sq = |n: usize| -> Vec<f64> {
+            (0..n)
+                .map(|i| if (i / 4) % 2 == 0 { 1.0 } else { -1.0 })
+                .collect()
+        };
+        let gap: Vec<f64> = (0..31)
+            .filter(|&i| i != 10)
+            .map(|i| 2.0 + i as f64 * 0.125)
+            .collect();
+        let xg = Experiment::from_record(gap.clone(), sq(30), lin(&gap), None, true).unwrap();
+        assert_eq!(xg.t.len(), 31); // floor(3.75/0.125) + 1
+        assert_eq!(xg.t[10], 3.25);
+        assert_eq!(xg.y[10], 7.5);
+        let mut extra = grid(30, 0.125);
+        extra.insert(9, 1.0625);
+        let xe = Experiment::from_record(extra.clone(), sq(31), lin(&extra), None, true).unwrap();
+        assert_eq!(xe.t, grid(30, 0.125));
     }
 
     #[test]
