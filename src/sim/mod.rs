@@ -10,10 +10,10 @@
 //! algebraically and propagated exactly (ZOH of the step inputs).
 //!
 //! The step is 1/20 of the fastest time scale: the delay, the plant's poles, the derivative
-//! filter's `20 Tf` (`2 Tf` where the filter sees a jump: a set-point kick, or any step into a
-//! plant of relative degree 0 or 1, whose y or dy/dt jumps). A delayed loop with the default
-//! step and horizon doubles it once `u` is smooth over the delay line (see
-//! `StepRun::may_double`), up to 1/50 of the slowest time scale.
+//! filter's `20 Tf` (`2 Tf` for a set-point kick, `6 Tf` for any step into a plant of relative
+//! degree 0 or 1, whose y or dy/dt jumps). A delayed loop with the default step and horizon
+//! doubles it once `u` is smooth over the delay line (see `StepRun::may_double`), up to 1/20 of
+//! the slowest time scale.
 //!
 //! Inputs: a unit set-point step (`e = r - y`) or a unit load step at the plant input
 //! (`y = G (u + d)`, `r = 0`, `e = -y`). Metrics: ISE, IAE, ITAE (Simpson's rule on the Hermite
@@ -99,7 +99,11 @@ const STEPS_PER_FAST: f64 = 20.0;
 /// A doubled step stays below `slow / MIN_STEPS_PER_SLOW` (the metrics' quadrature and the
 /// settling test resolve the slowest time scale; the interpolation error itself is controlled by
 /// `DOUBLING_TOLERANCE`).
-const MIN_STEPS_PER_SLOW: f64 = 50.0;
+const MIN_STEPS_PER_SLOW: f64 = 20.0;
+/// The derivative filter's time constant times this is the fast scale where a step into a
+/// plant of relative degree 0 or 1 makes y or dy/dt jump (the exponential in u is smaller than a
+/// set-point kick's, whose factor is 2).
+const PLANT_KICK_FACTOR: f64 = 6.0;
 /// A run ends after a stretch of `2 slow` in which the error and its slope times `slow` stay
 /// below `QUIET` of the error's peak; the exponential tail beyond is added analytically.
 const QUIET: f64 = 1e-6;
@@ -320,8 +324,15 @@ fn time_scales_with(c: &Controller, g: &Plant, input: StepInput, with_delay: boo
         }
         if p.kd != 0.0 && p.tf > 0.0 {
             // a derivative kick on the set point is a fast exponential in u
-            let kick = plant_kicks || (input == StepInput::Setpoint && p.c != 0.0);
-            fast = fast.min(p.tf * if kick { 2.0 } else { 20.0 });
+            let set_point_kick = input == StepInput::Setpoint && p.c != 0.0;
+            let factor = if set_point_kick {
+                2.0
+            } else if plant_kicks {
+                PLANT_KICK_FACTOR
+            } else {
+                20.0
+            };
+            fast = fast.min(p.tf * factor);
         }
     } else {
         // fast controller poles (filters) act on the smooth measurement for a load step, and on

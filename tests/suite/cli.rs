@@ -829,7 +829,7 @@ fn bad_input_catalogue() {
                 "1e12",
             ],
             2,
-            "1.0000e15 samples",
+            "samples exceed the limit of 10000000",
         ),
         (
             vec![
