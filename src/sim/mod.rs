@@ -10,7 +10,7 @@
 //! algebraically and propagated exactly (ZOH of the step inputs).
 //!
 //! The step is 1/20 of the fastest time scale: the delay, the plant's poles, the derivative
-//! filter's `20 Tf` (`2 Tf` for a set-point kick, `6 Tf` for any step into a plant of relative
+//! filter's `20 Tf` or a controller pole's (`2 Tf` for a set-point kick, `6 Tf` for any step into a plant of relative
 //! degree 0 or 1, whose y or dy/dt jumps). A delayed loop with the default step and horizon
 //! doubles it once `u` is smooth over the delay line (see `StepRun::may_double`), up to 1/20 of
 //! the slowest time scale.
@@ -337,8 +337,10 @@ fn time_scales_with(c: &Controller, g: &Plant, input: StepInput, with_delay: boo
     } else {
         // fast controller poles (filters) act on the smooth measurement for a load step, and on
         // the set-point jump for a set-point step (as the PID's derivative filter)
-        let factor = if input == StepInput::Setpoint || plant_kicks {
+        let factor = if input == StepInput::Setpoint {
             2.0
+        } else if plant_kicks {
+            PLANT_KICK_FACTOR
         } else {
             20.0
         };
