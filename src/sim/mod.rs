@@ -9,11 +9,12 @@
 //! the stiff modes (derivative filter, fast lags) are exact. Delay-free loops are closed
 //! algebraically and propagated exactly (ZOH of the step inputs).
 //!
-//! The step is 1/20 of the fastest time scale: the delay, the plant's poles, the derivative
-//! filter's `20 Tf` or a controller pole's (`2 Tf` for a set-point kick, `6 Tf` for any step into a plant of relative
-//! degree 0 or 1, whose y or dy/dt jumps). A delayed loop with the default step and horizon
-//! doubles it once `u` is smooth over the delay line (see `StepRun::may_double`), up to 1/20 of
-//! the slowest time scale.
+//! The step is 1/20 of the fastest time scale: the delay, the plant's poles, and `20 Tf` of the
+//! derivative filter or of a fast controller pole (`2 Tf` for a set-point kick, `6 Tf` for any
+//! step into a plant of relative degree 0 or 1, whose y or dy/dt jumps), but not below
+//! `slow / 8e5` (`slow / 2e4` where the step cannot double). A delayed loop with the default
+//! step and horizon doubles it once `u` is smooth over the delay line (see
+//! `StepRun::may_double`), up to 1/20 of the slowest time scale.
 //!
 //! Inputs: a unit set-point step (`e = r - y`) or a unit load step at the plant input
 //! (`y = G (u + d)`, `r = 0`, `e = -y`). Metrics: ISE, IAE, ITAE (Simpson's rule on the Hermite
@@ -458,10 +459,12 @@ impl<'a> StepPlan<'a> {
     pub fn run(self, closed_loop_stable: bool) -> Result<SimResult, SimError> {
         let (fast, slow) = time_scales(self.c, &self.plant, self.input);
         let s = self.s;
-        // the step resolves the fast scale; a run that cannot double its step is kept to
-        // about 40,000 steps per slow time scale's stretch instead
+        // the step resolves the fast scale, down to a floor: a run that cannot double its step
+        // takes at most 40,000 steps per settling stretch (2 slow), one that can 1,600,000
+        // before it doubles (the settling test's two stretches then fit `step_budget`'s
+        // 4,000,000 even after the steps per delay are rounded up by 12.5 %)
         let doubling = self.plant.delay > 0.0 && doubling_allowed(s, self.ctrl.limits.is_some());
-        let floor = if doubling { slow / 1e6 } else { slow / 20000.0 };
+        let floor = if doubling { slow / 8e5 } else { slow / 2e4 };
         let mut dt = s.dt.unwrap_or_else(|| (fast / STEPS_PER_FAST).max(floor));
         let mut nd = 0usize;
         if self.plant.delay > 0.0 {

@@ -146,7 +146,7 @@ fn a_noisy_or_fixed_horizon_run_keeps_its_step_and_a_recorded_one_its_numbers() 
 /// exponential in u (resolved only for set-point kicks before), and a slow plant whose step was
 /// floored at slow/20000, far above its derivative filter. `ise_parseval` is an independent
 /// frequency-domain integral (its set-point tail was cut 6e-6 short with a delay before the
-/// analytic remainder 1/w^2 was added).
+/// analytic remainder `1/w` of its `1/w^2` tail was added). Held to 2e-6 unless noted.
 #[test]
 fn the_default_step_meets_the_parseval_ise_where_it_used_to_miss() {
     let cases = [
@@ -155,48 +155,80 @@ fn the_default_step_meets_the_parseval_ise_where_it_used_to_miss() {
             "exp(-s)/(1+1000*s)",
             "pid:kc=445.371659051,ti=3.73050414215,td=0.439300612195,n=10",
             StepInput::Setpoint,
+            2e-6,
+        ),
+        // 7x (ISE 10.67 against 1.3236): a derivative kick of kc N = 50,000 with a filter of
+        // 4e-4 s on a lag of 100 s, step floored at 5e-3 s; held to 1e-5 (the floor slow/8e5 is
+        // 1.25e-4 s, a third of the filter)
+        (
+            "exp(-0.5s)/(100s+1)",
+            "pid:kc=50,ti=2,td=0.4,n=1000",
+            StepInput::Setpoint,
+            1e-5,
         ),
         // 5.5e-5: unstable FOPDT, load
         (
             "exp(-0.1s)/(s-1)",
             "pid:kc=10.4428254785,ti=0.1963009365,td=0.0478843350828,n=10",
             StepInput::Load,
+            2e-6,
         ),
         // 4.6e-5: FOPDT, load
         (
             "exp(-s)/(s+1)",
             "pid:kc=1.05901954254,ti=0.857373509407,td=0.428373793683,n=10",
             StepInput::Load,
+            2e-6,
         ),
         // 2.4e-5 (3.4e-5 with the step rules of the first doubling): integrating, load
         (
             "exp(-0.5s)/s",
             "pid:kc=1.59139155147,ti=0.975377968731,td=0.232218309655,n=10",
             StepInput::Load,
+            2e-6,
         ),
         // 2.2e-5: unstable FOPDT, set point with c = 0 (no kick from r, one from dy/dt)
         (
             "exp(-0.4s)/(s-1)",
             "pid:kc=2.259387990950883,ti=1.4538317303821604,td=0.1942986015794405,n=10,c=0",
             StepInput::Setpoint,
+            2e-6,
         ),
         // 1.4e-5: a rational controller with a fast pole (0.0072 s), load
         (
             "exp(-0.1s)/(s-1)",
             "tf:(0.4725424822477599*s^2 + 12.08771198092241*s + 38.60275511044183)/(0.007162107341524376*s^2 + s)",
             StepInput::Load,
+            2e-6,
         ),
     ];
-    for (g, c, input) in cases {
+    for (g, c, input, tol) in cases {
         let g = Plant::parse(g).unwrap();
         let c = Controller::parse(c).unwrap();
         let r = simulate(&c, &g, input, &SimSettings::default()).unwrap();
         let p = ise_parseval(&c, &g, input).unwrap();
         let ise = r.ise.unwrap();
         assert!(
-            close(ise, p, 2e-6),
+            close(ise, p, tol),
             "{g:?} {input:?}: ISE {ise} against Parseval {p} ({:.1e})",
             (ise - p).abs() / p
         );
     }
+}
+
+/// A pure delay of unit gain: |G(jw)| = 1, so the load error `-G/(s(1+L))` and the set-point
+/// error `1/(s(1+L))` of a PI (b = 1, no derivative) have the same magnitude at every frequency
+/// and, by Parseval, the same ISE. The error jumps at every multiple of the delay (a biproper
+/// loop): the old delay line, which kept the jumps only at t = 0 and t = theta, gave 2.52031
+/// and 2.52095 (2.5e-4 apart); a fixed step of 1e-3 over 100 s gives 2.5203110.
+#[test]
+fn a_pure_delay_has_the_same_load_and_set_point_ise() {
+    let g = Plant::parse("exp(-2s)").unwrap();
+    let c = Controller::parse("pi:kc=0.2,ti=0.6").unwrap();
+    let s = SimSettings::default();
+    let load = simulate(&c, &g, StepInput::Load, &s).unwrap();
+    let sp = simulate(&c, &g, StepInput::Setpoint, &s).unwrap();
+    let (a, b) = (load.ise.unwrap(), sp.ise.unwrap());
+    assert!(close(a, b, 1e-9), "load ISE {a}, set-point ISE {b}");
+    assert!(close(a, 2.520_311_0, 1e-7), "ISE {a}");
 }
