@@ -572,6 +572,7 @@ pub fn ise_parseval(c: &Controller, g: &Plant, input: StepInput) -> Result<f64, 
     }
     // tail: panels of at most 0.25 rad of delay phase, geometric growth otherwise
     let mut a = sc.w_tail;
+    let mut end = a;
     let mut quiet = 0;
     for _ in 0..200_000 {
         let mut b = a * 1.05;
@@ -580,6 +581,7 @@ pub fn ise_parseval(c: &Controller, g: &Plant, input: StepInput) -> Result<f64, 
         }
         let p = panel(a, b);
         sum += p;
+        end = b;
         if p < 1e-14 * sum {
             quiet += 1;
             if quiet > 50 && (g.delay == 0.0 || p * (a / (b - a)) < 1e-13 * sum) {
@@ -591,10 +593,10 @@ pub fn ise_parseval(c: &Controller, g: &Plant, input: StepInput) -> Result<f64, 
         a = b;
     }
     // a set-point error jumps to e(0+) = 1 through a strictly proper plant, so |E|^2 = 1/w^2
-    // + O(1/w^3) far out: its remainder beyond the last panel is 1/a (with a delay the panels
-    // above stop at 200,000 x 0.25/theta, where 1/a is still ~1e-5 theta of the sum)
+    // + O(1/w^3) far out: its remainder beyond the last panel's end is 1/end (with a delay the
+    // panels above stop at 200,000 x 0.25/theta, where 1/end is still ~1e-5 theta of the sum)
     if input == StepInput::Setpoint && g.tf.relative_degree().is_some_and(|d| d >= 1) {
-        sum += 1.0 / a;
+        sum += 1.0 / end;
     }
     Ok(sum / std::f64::consts::PI)
 }

@@ -196,7 +196,9 @@ pub fn model_of(f: &Fit) -> Result<Plant, crate::model::ModelError> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::transform::tests::{first_order, record, relay_switches};
+    use super::super::transform::tests::{
+        first_order, integrator, plain_transform, record, relay_switches,
+    };
     use super::super::transform::{kernels, windows};
     use super::*;
 
@@ -469,14 +471,10 @@ mod tests {
 
     fn tr(integrator: bool, drop_a0: bool, noise_var: f64) -> Transform {
         Transform {
-            q: 0,
-            window: 5.0,
-            step: 1.3,
-            start: 0.4,
             integrator,
             drop_a0,
             noise_var,
-            inner_gain: 0.0,
+            ..plain_transform(0, 5.0, 1.3, 0.4)
         }
     }
 
@@ -562,20 +560,7 @@ mod tests {
     fn fit_of_integrating_records() {
         let sw = relay_switches(2.513, 16, 1.0, -1.0);
         // y' = 0.6 u(t - 0.7) with a_0 = 0 imposed: the model is 0.6/s
-        let xi = record(0.005, 8001, &sw, |t| {
-            let mut y = 0.0;
-            let mut tp = 0.0;
-            let mut lev = 0.0;
-            for &(ts, next) in &sw {
-                if ts + 0.7 > t {
-                    break;
-                }
-                y += 0.6 * lev * (ts + 0.7 - tp);
-                tp = ts + 0.7;
-                lev = next;
-            }
-            y + 0.6 * lev * (t - tp)
-        });
+        let xi = record(0.005, 8001, &sw, |t| integrator(0.6, 0.7, &sw, t));
         let t = tr(false, true, 0.0);
         let w = windows(&xi, 1, &t);
         let (f, _) = fit_at(&xi, &w, 1, 0, 0.7, &t, None).unwrap();

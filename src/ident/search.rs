@@ -166,20 +166,13 @@ pub(super) fn refit_integrating(
 
 #[cfg(test)]
 mod tests {
-    use super::super::transform::tests::{first_order, record, relay_switches};
+    use super::super::transform::tests::{
+        first_order, integrator, plain_transform, record, relay_switches,
+    };
     use super::*;
 
     fn tr(q: usize) -> Transform {
-        Transform {
-            q,
-            window: 5.0,
-            step: 1.3,
-            start: 0.4,
-            integrator: false,
-            drop_a0: false,
-            noise_var: 0.0,
-            inner_gain: 0.0,
-        }
+        plain_transform(q, 5.0, 1.3, 0.4)
     }
 
     fn settings(delay: Option<f64>, trim: bool) -> IdentSettings {
@@ -337,18 +330,7 @@ mod tests {
     fn integrating_refit_when_a0_is_negligible_or_the_relay_says_so() {
         // y' = 0.6 u(t - 0.7): the refit with a_0 = 0 gives 0.6/s
         let sw = relay_switches(2.513, 16, 1.0, -1.0);
-        let x = record(0.005, 8001, &sw, |t| {
-            let (mut y, mut tp, mut lev) = (0.0, 0.0, 0.0);
-            for &(ts, next) in &sw {
-                if ts + 0.7 > t {
-                    break;
-                }
-                y += 0.6 * lev * (ts + 0.7 - tp);
-                tp = ts + 0.7;
-                lev = next;
-            }
-            y + 0.6 * lev * (t - tp)
-        });
+        let x = record(0.005, 8001, &sw, |t| integrator(0.6, 0.7, &sw, t));
         let t = tr(0);
         let chosen = fit(1, vec![2e-4], vec![0.61], 0.69, 1e-6);
         for delay in [None, Some(0.7)] {

@@ -308,6 +308,39 @@ pub(super) mod tests {
             .collect()
     }
 
+    /// A transform without integrator, `a_0` dropping, noise compensation or inner loop.
+    pub(in crate::ident) fn plain_transform(
+        q: usize,
+        window: f64,
+        step: f64,
+        start: f64,
+    ) -> Transform {
+        Transform {
+            q,
+            window,
+            step,
+            start,
+            integrator: false,
+            drop_a0: false,
+            noise_var: 0.0,
+            inner_gain: 0.0,
+        }
+    }
+
+    /// The exact response of `y' = b u(t - theta)` from rest (u piecewise constant).
+    pub(in crate::ident) fn integrator(b: f64, theta: f64, sw: &[(f64, f64)], t: f64) -> f64 {
+        let (mut y, mut tp, mut lev) = (0.0, 0.0, 0.0);
+        for &(ts, next) in sw {
+            if ts + theta > t {
+                break;
+            }
+            y += b * lev * (ts + theta - tp);
+            tp = ts + theta;
+            lev = next;
+        }
+        y + b * lev * (t - tp)
+    }
+
     /// The exact response of `y' + a y = b u(t - theta)` from rest (u piecewise constant).
     pub(in crate::ident) fn first_order(
         a: f64,
@@ -361,16 +394,7 @@ pub(super) mod tests {
         // windows start at samples 5, 15, .., 155 (start + 40 < 201), 16 of them
         let sw = relay_switches(3.03, 7, 1.0, -1.0);
         let x = record(0.1, 201, &sw, |t| t);
-        let tr = Transform {
-            q: 0,
-            window: 4.0,
-            step: 1.0,
-            start: 0.5,
-            integrator: false,
-            drop_a0: false,
-            noise_var: 0.0,
-            inner_gain: 0.0,
-        };
+        let tr = plain_transform(0, 4.0, 1.0, 0.5);
         let w = windows(&x, 2, &tr);
         assert_eq!(w.nn, 2);
         assert!((w.l - 4.0).abs() < 1e-12);
@@ -423,16 +447,7 @@ pub(super) mod tests {
             let x = record(dt, 3001, &relay_switches(2.003, 10, 1.0, -1.0), |t| {
                 (alpha * t).exp()
             });
-            let tr = Transform {
-                q,
-                window: 6.0,
-                step: 2.5,
-                start: 1.0,
-                integrator: false,
-                drop_a0: false,
-                noise_var: 0.0,
-                inner_gain: 0.0,
-            };
+            let tr = plain_transform(q, 6.0, 2.5, 1.0);
             let w = windows(&x, n, &tr);
             let l = w.l;
             let big_n = n + q + 1;
@@ -535,16 +550,7 @@ pub(super) mod tests {
         let (a0, b0, theta) = (0.4, 0.8, 1.1);
         let sw = relay_switches(2.513, 8, 1.0, -1.0);
         let x = record(0.005, 8001, &sw, |t| first_order(a0, b0, theta, &sw, t));
-        let tr = Transform {
-            q: 0,
-            window: 5.0,
-            step: 1.3,
-            start: 0.4,
-            integrator: false,
-            drop_a0: false,
-            noise_var: 0.0,
-            inner_gain: 0.0,
-        };
+        let tr = plain_transform(0, 5.0, 1.3, 0.4);
         let w = windows(&x, 1, &tr);
         let rows = build_rows(&x, &w, 0, theta, false, false, 0.0);
         assert!(rows.phi.len() > 20);
