@@ -62,7 +62,7 @@ pub fn run(cmd: Command) -> Result<ExitCode> {
                 noise_std: noise,
                 seed,
                 record: csv.is_some(),
-                tise_power: 0,
+                ..Default::default()
             };
             simulate_cmd(&plant, &controller, input, &s, csv.as_deref(), json)
         }

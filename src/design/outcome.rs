@@ -158,7 +158,8 @@ pub struct DesignOutcome {
     pub pid: Option<PidReport>,
     /// The objective recomputed by simulation.
     pub objective: Option<f64>,
-    /// The optimiser's own (Parseval) value of the objective.
+    /// The optimiser's own value of the objective: the Parseval ISE of the optimal designs, the
+    /// screening simulation of the robust design's lambda search.
     pub objective_optimiser: Option<f64>,
     pub constraints: Vec<ConstraintReport>,
     #[serde(skip)]

@@ -5,10 +5,12 @@
 //! phase margin over all crossovers and the robustness index (defaults by plant class: stable
 //! 45 deg / 0.5, integrating 30 deg / 0.4, unstable 15 deg / 0.25). A global grid of 30 values of
 //! `lambda/theta` in [0.1, 5] comes first (the objective is not unimodal across stability
-//! boundaries), then a golden-section refinement that keeps feasibility. With an `overshoot<=`
-//! constraint the set-point prefilter `F_r = (beta alpha s + 1)/(alpha s + 1)` is tuned by
-//! bisection on `beta` (METHODS 16.4): the feedback path, hence the load response and the
-//! robustness, stay untouched.
+//! boundaries), then a golden-section refinement that keeps feasibility. Both rank candidates by
+//! screening simulations ([`crate::SimSettings::screening`]: 2-4x fewer steps, integrals
+//! within about 3e-4 relative); the winner's reported figures are simulated accurately. With an
+//! `overshoot<=` constraint the set-point prefilter `F_r = (beta alpha s + 1)/(alpha s + 1)` is
+//! tuned by bisection on `beta` (METHODS 16.4): the feedback path, hence the load response and
+//! the robustness, stay untouched.
 
 use super::fast::{FastEval, LoopFigures, Needs};
 use super::imc::{design as imc_design, ImcDesign};
@@ -61,6 +63,8 @@ struct Candidate {
     /// By simulation; only feasible candidates (and the least-violating one at the end) need it,
     /// so it is `NaN` until [`Candidate::with_objective`].
     objective: f64,
+    /// The objective is a screening simulation's ([`crate::SimSettings::screening`]).
+    screened: bool,
     violation: f64,
 }
 
@@ -80,11 +84,26 @@ impl Candidate {
             .get_or_insert_with(|| truncated_controller(d, r, tf))
     }
 
-    /// The candidate with its objective simulated (`None` when the simulation fails).
-    fn with_objective(mut self, g: &Plant, spec: &DesignSpec) -> Option<Candidate> {
-        if self.objective.is_nan() {
-            let (j, _) = objective_lean(self.controller(), g, &spec.objective, false, Some(true));
+    /// The candidate with its objective simulated (`None` when the simulation fails); by a
+    /// screening simulation when `screening`, else by an accurate one (replacing a screening
+    /// value).
+    fn with_objective(
+        mut self,
+        g: &Plant,
+        spec: &DesignSpec,
+        screening: bool,
+    ) -> Option<Candidate> {
+        if self.objective.is_nan() || (self.screened && !screening) {
+            let (j, _) = objective_lean(
+                self.controller(),
+                g,
+                &spec.objective,
+                false,
+                Some(true),
+                screening,
+            );
             self.objective = j?;
+            self.screened = screening;
         }
         Some(self)
     }
@@ -130,6 +149,7 @@ fn evaluate(
     r: usize,
     lambda: f64,
     fast: Option<&FastEval>,
+    screening: bool,
 ) -> Option<Candidate> {
     let design = imc_design(g, lambda, r, None).ok()?;
     if design.f.iter().any(|x| !x.is_finite()) || design.f[0] == 0.0 {
@@ -187,10 +207,11 @@ fn evaluate(
         controller,
         analysis,
         objective: f64::NAN,
+        screened: false,
         violation,
     };
     if violation <= 0.0 {
-        c.with_objective(g, spec)
+        c.with_objective(g, spec, screening)
     } else {
         Some(c)
     }
@@ -250,7 +271,7 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
     for i in 0..GRID {
         let lambda = scale * 0.1 * (50f64).powf(i as f64 / (GRID - 1) as f64);
         evals += 1;
-        let Some(c) = evaluate(g, spec, &feedback_cons, r, lambda, fast.as_ref()) else {
+        let Some(c) = evaluate(g, spec, &feedback_cons, r, lambda, fast.as_ref(), true) else {
             continue;
         };
         if c.violation <= 0.0 {
@@ -262,7 +283,7 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
         }
     }
     let Some(grid_best) = best else {
-        let least = least.and_then(|c| c.analysed(g)?.with_objective(g, spec));
+        let least = least.and_then(|c| c.analysed(g)?.with_objective(g, spec, false));
         let reason = match &least {
             Some(c) => format!("no lambda in [0.1, 5] theta meets the constraints (least violation {:.4} at lambda = {:.4})", c.violation, c.lambda),
             None => "no lambda in [0.1, 5] theta gives a stable loop".to_string(),
@@ -283,11 +304,14 @@ pub fn design_robust(g: &Plant, spec: &DesignSpec) -> Result<DesignOutcome, Desi
     let l0 = grid_best.lambda;
     // the ratio of neighbouring grid points
     let grid_ratio = 50f64.powf(1.0 / (GRID - 1) as f64);
+    // the grid and the refinement rank by screening simulations (about 3e-4 relative); the
+    // reported objective is the winner's accurate simulation (`outcome`), the screening value
+    // its `objective_optimiser`
     let mut best = grid_best;
     crate::numeric::golden_min(
         |l| {
             evals += 1;
-            match evaluate(g, spec, &feedback_cons, r, l, fast.as_ref()) {
+            match evaluate(g, spec, &feedback_cons, r, l, fast.as_ref(), true) {
                 Some(c) if c.violation <= 0.0 => {
                     let j = c.objective;
                     if j < best.objective {
@@ -520,8 +544,8 @@ mod tests {
             for i in 0..24 {
                 let lambda = g.delay * 0.1 * 50f64.powf(i as f64 / 23.0);
                 for r in [1, 2] {
-                    let a = evaluate(&g, &spec, &cons, r, lambda, None);
-                    let b = evaluate(&g, &spec, &cons, r, lambda, Some(&fe));
+                    let a = evaluate(&g, &spec, &cons, r, lambda, None, false);
+                    let b = evaluate(&g, &spec, &cons, r, lambda, Some(&fe), false);
                     assert_eq!(a.is_some(), b.is_some(), "{plant} r={r} lambda={lambda}");
                     if let (Some(a), Some(b)) = (a, b) {
                         assert!(
@@ -539,5 +563,76 @@ mod tests {
             }
             assert!(compared >= 20, "{plant}: {compared}");
         }
+    }
+
+    /// The lambda search ranks by screening simulations: the lambda it finds is still the
+    /// accurate optimum. Held against accurate simulations of its neighbours `lambda (1 +- d)`
+    /// (d = 1e-3 .. 3e-2): none that is feasible beats it by more than 2e-5 relative, and the
+    /// screening value it kept (`objective_optimiser`) is within 3e-4 of the accurate one.
+    #[test]
+    fn the_screened_search_finds_the_accurate_optimum() {
+        let plants = [
+            "exp(-s)/(s+1)",
+            "exp(-5s)/(s+1)",
+            "exp(-0.2s)/(s+1)^3",
+            "exp(-0.4s)/(s-1)",
+            "exp(-s)/s",
+            "-3*exp(-0.1s)/((10s+1)*(s+1))",
+            "exp(-10s)/(s+1)",
+            "exp(-3s)/(s+1)^2",
+            "exp(-2s)/(s^2+0.4s+1)",
+            "exp(-s)/(s*(s+1))",
+        ];
+        let mut interior = 0;
+        for plant in plants {
+            let g = Plant::parse(plant).unwrap();
+            let (pm, rho) = default_bounds(&g);
+            let cons = [
+                Constraint::parse(&format!("pm>={pm}")).unwrap(),
+                Constraint::parse(&format!("rho>={rho}")).unwrap(),
+            ];
+            for (structure, r) in [(DesignStructure::Pi, 1), (DesignStructure::Pid, 2)] {
+                let mut spec = DesignSpec::new(
+                    structure,
+                    Objective {
+                        criterion: Criterion::Iae,
+                        disturbance: Disturbance::Load,
+                    },
+                    vec![],
+                );
+                spec.method = crate::design::Method::Robust;
+                let out = design_robust(&g, &spec).unwrap();
+                assert_eq!(out.status, DesignStatus::Converged, "{plant} r={r}");
+                let MethodDetails::Robust { lambda, .. } = out.details else {
+                    panic!("{plant}: {:?}", out.details)
+                };
+                let j = out.objective.unwrap();
+                let j_screen = out.objective_optimiser.unwrap();
+                assert!(
+                    (j - j_screen).abs() <= 3e-4 * j,
+                    "{plant} r={r}: accurate {j}, screening {j_screen}"
+                );
+                let mut feasible_below = false;
+                for d in [1e-3, 3e-3, 1e-2, 3e-2] {
+                    for l in [lambda * (1.0 - d), lambda * (1.0 + d)] {
+                        let Some(c) = evaluate(&g, &spec, &cons, r, l, None, false) else {
+                            continue;
+                        };
+                        if c.violation > 0.0 {
+                            continue;
+                        }
+                        feasible_below |= l < lambda;
+                        assert!(
+                            c.objective >= j * (1.0 - 2e-5),
+                            "{plant} r={r}: lambda {l} gives {} below {j} at lambda* {lambda}",
+                            c.objective
+                        );
+                    }
+                }
+                interior += usize::from(feasible_below);
+            }
+        }
+        // not every optimum sits on a constraint: some are checked from both sides
+        assert!(interior >= 3, "{interior} interior optima");
     }
 }

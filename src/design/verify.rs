@@ -57,14 +57,20 @@ fn objective_of(o: &Objective, load: Option<&SimResult>, sp: Option<&SimResult>)
 /// The objective by simulation of only the steps it needs (plus the set-point step when
 /// `setpoint_too`), for the inner loops of a search. `stable`: the loop's closed-loop verdict
 /// when the caller has it already (the Nyquist count is not repeated), else `None`.
+/// `screening`: coarser simulations ([`SimSettings::screening`], about 3e-4 relative), for
+/// ranking candidates only.
 pub fn objective_lean(
     c: &Controller,
     g: &Plant,
     o: &Objective,
     setpoint_too: bool,
     stable: Option<bool>,
+    screening: bool,
 ) -> (Option<f64>, Option<SimResult>) {
-    let s = sim_settings(o.criterion);
+    let s = SimSettings {
+        screening,
+        ..sim_settings(o.criterion)
+    };
     let need_load = o.disturbance != Disturbance::Setpoint;
     let need_sp = setpoint_too || o.disturbance != Disturbance::Load;
     let run = |input: StepInput| match stable {

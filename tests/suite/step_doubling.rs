@@ -232,3 +232,43 @@ fn a_pure_delay_has_the_same_load_and_set_point_ise() {
     assert!(close(a, b, 1e-9), "load ISE {a}, set-point ISE {b}");
     assert!(close(a, 2.520_311_0, 1e-7), "ISE {a}");
 }
+
+/// A screening run (the robust design's lambda search ranks by it) takes less than half the
+/// steps and stays within 3e-4 of the accurate run's integrals, on the same loops outside the
+/// comfort zone; its ISE is held against the Parseval ISE, an independent integral.
+#[test]
+fn a_screening_run_is_cheaper_and_within_its_stated_accuracy() {
+    let (mut accurate_steps, mut screening_steps) = (0usize, 0usize);
+    for (c, g) in LOOPS {
+        let g = Plant::parse(g).unwrap();
+        let c = controller(c, &g);
+        for input in [StepInput::Load, StepInput::Setpoint] {
+            let r = simulate(&c, &g, input, &SimSettings::default()).unwrap();
+            let screening = SimSettings {
+                screening: true,
+                ..Default::default()
+            };
+            let s = simulate(&c, &g, input, &screening).unwrap();
+            assert!(s.stable && s.settled, "{g:?} {input:?}");
+            accurate_steps += r.steps;
+            screening_steps += s.steps;
+            let p = ise_parseval(&c, &g, input).unwrap();
+            let ise = s.ise.unwrap();
+            assert!(
+                close(ise, p, 3e-4),
+                "{g:?} {input:?}: screening ISE {ise} against Parseval {p}"
+            );
+            let (iae, iae_r) = (s.iae.unwrap(), r.iae.unwrap());
+            assert!(
+                close(iae, iae_r, 3e-4),
+                "{g:?} {input:?}: screening IAE {iae} against {iae_r}"
+            );
+            // and it is not the accurate run under another name
+            assert!(s.dt > r.dt, "{g:?} {input:?}: steps {} and {}", s.dt, r.dt);
+        }
+    }
+    assert!(
+        2 * screening_steps < accurate_steps,
+        "screening {screening_steps} steps against {accurate_steps}"
+    );
+}
