@@ -224,8 +224,11 @@ pub fn noise_std(y: &[f64]) -> f64 {
     let mut d: Vec<f64> = (4..y.len())
         .map(|i| (y[i] - 4.0 * y[i - 1] + 6.0 * y[i - 2] - 4.0 * y[i - 3] + y[i - 4]).abs())
         .collect();
-    d.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-    let mad = d[d.len() / 2];
+    // the median by selection (the element a full sort would put at len/2), O(len)
+    let mid = d.len() / 2;
+    let (_, &mut mad, _) = d.select_nth_unstable_by(mid, |a, b| {
+        a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal)
+    });
     ((mad / 0.6745).powi(2) / 70.0).sqrt()
 }
 

@@ -4,7 +4,7 @@
 
 use super::lsq::solve_ls;
 use super::search::{fit_structure, refit_integrating, select_order};
-use super::transform::{build_rows, windows};
+use super::transform::{build_rows, windows, RowMatrix};
 use super::{
     atv_fopdt, model_of, noise_std, relay_figures, Experiment, Fit, IdentError, RelayFigures,
     Transform,
@@ -404,16 +404,13 @@ pub fn identify_joint_with(
         let b = build_rows(integ, &wi, m, theta, second_integrator, false, 0.0);
         let na = a.r.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
         let nb = b.r.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
-        let mut phi: Vec<Vec<f64>> = a
-            .phi
-            .iter()
-            .map(|row| row.iter().map(|v| v / na).collect())
-            .collect();
-        phi.extend(
-            b.phi
-                .iter()
-                .map(|row| row.iter().map(|v| v / nb).collect::<Vec<f64>>()),
-        );
+        let mut phi = RowMatrix::with_capacity(a.phi.len() + b.phi.len(), a.phi.cols());
+        for row in a.phi.iter() {
+            phi.push_iter(row.iter().map(|v| v / na));
+        }
+        for row in b.phi.iter() {
+            phi.push_iter(row.iter().map(|v| v / nb));
+        }
         let mut r: Vec<f64> = a.r.iter().map(|v| v / na).collect();
         r.extend(b.r.iter().map(|v| v / nb));
         let keep = vec![true; r.len()];

@@ -2,7 +2,7 @@
 //! condition number, the bias-compensated estimate for white measurement noise, and the fit at a
 //! fixed structure and delay.
 
-use super::transform::{build_rows, Windows};
+use super::transform::{build_rows, RowMatrix, Windows};
 use super::{Experiment, Transform};
 use crate::model::{Plant, Poly};
 use serde::Serialize;
@@ -15,13 +15,16 @@ use serde::Serialize;
 pub(super) fn solve_bc(
     w: &Windows,
     lo_a: usize,
-    phi: &[Vec<f64>],
+    phi: &RowMatrix,
     r: &[f64],
     keep: &[bool],
     s2: f64,
 ) -> Option<(Vec<f64>, f64)> {
     let rows: Vec<usize> = (0..phi.len()).filter(|&i| keep[i]).collect();
-    let p = phi.first()?.len();
+    if phi.is_empty() {
+        return None;
+    }
+    let p = phi.cols();
     let nn = w.nn;
     let na = nn - lo_a;
     let q = rows.len() as f64;
@@ -94,12 +97,15 @@ pub struct Fit {
 }
 
 pub(super) fn solve_ls(
-    phi: &[Vec<f64>],
+    phi: &RowMatrix,
     r: &[f64],
     keep: &[bool],
 ) -> Option<(Vec<f64>, f64, f64, Vec<f64>)> {
     let rows: Vec<usize> = (0..phi.len()).filter(|&i| keep[i]).collect();
-    let p = phi.first()?.len();
+    if phi.is_empty() {
+        return None;
+    }
+    let p = phi.cols();
     if rows.len() <= p {
         return None;
     }
@@ -118,8 +124,10 @@ pub(super) fn solve_ls(
             .copied()
             .fold(f64::INFINITY, f64::min)
             .max(1e-300);
-    let qtb = qr.q().transpose() * &b;
-    let z = rmat.solve_upper_triangular(&qtb)?;
+    // Q' b by the Householder reflections themselves (Q is never formed)
+    let mut qtb = b;
+    qr.q_tr_mul(&mut qtb);
+    let z = rmat.solve_upper_triangular(&qtb.rows(0, p).into_owned())?;
     let x: Vec<f64> = (0..p).map(|j| z[j] / norms[j]).collect();
     let res: Vec<f64> = (0..phi.len())
         .map(|i| r[i] - phi[i].iter().zip(&x).map(|(a, b)| a * b).sum::<f64>())
@@ -228,7 +236,7 @@ mod tests {
     }
 
     /// Rows with columns of very different sizes (x 100, x 1, x 0.1).
-    fn regressors(rows: usize) -> Vec<Vec<f64>> {
+    fn regressors(rows: usize) -> RowMatrix {
         (0..rows)
             .map(|i| {
                 let t = i as f64;
@@ -238,7 +246,8 @@ mod tests {
                     0.1 * (1.0 + 0.05 * t),
                 ]
             })
-            .collect()
+            .collect::<Vec<_>>()
+            .into()
     }
 
     fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -246,7 +255,7 @@ mod tests {
     }
 
     /// The normal equations of the kept rows, `(sum phi phi') x = sum phi r`.
-    fn normal_solution(phi: &[Vec<f64>], r: &[f64], keep: &[bool]) -> Vec<f64> {
+    fn normal_solution(phi: &RowMatrix, r: &[f64], keep: &[bool]) -> Vec<f64> {
         let p = phi[0].len();
         let idx: Vec<usize> = (0..phi.len()).filter(|&i| keep[i]).collect();
         let a = (0..p)
@@ -290,7 +299,7 @@ mod tests {
         assert!(solve_ls(&phi, &r, &few).is_none());
         let four: Vec<bool> = (0..12).map(|i| i < 4).collect();
         assert!(solve_ls(&phi, &r, &four).is_some());
-        assert!(solve_ls(&[], &[], &[]).is_none());
+        assert!(solve_ls(&RowMatrix::default(), &[], &[]).is_none());
     }
 
     #[test]
@@ -334,12 +343,12 @@ mod tests {
         // R = [[1, cos a, 0], [0, sin a, 0], [0, 0, 1]] for the order (3e1, 5(cos, sin), 2e3),
         // so the ratio is 1/sin a (the smallest diagonal entry in the middle)
         let a = 0.3f64;
-        let phi = vec![
+        let phi = RowMatrix::from(vec![
             vec![3.0, 5.0 * a.cos(), 0.0],
             vec![0.0, 5.0 * a.sin(), 0.0],
             vec![0.0, 0.0, 2.0],
             vec![0.0, 0.0, 0.0],
-        ];
+        ]);
         let r = vec![1.0, 2.0, 3.0, 4.0];
         let (x, loss, cond, _) = solve_ls(&phi, &r, &[true; 4]).unwrap();
         assert!((cond - 1.0 / a.sin()).abs() < 1e-12 * cond, "{cond}");
@@ -375,7 +384,7 @@ mod tests {
     fn bc_reference(
         w: &Windows,
         lo_a: usize,
-        phi: &[Vec<f64>],
+        phi: &RowMatrix,
         r: &[f64],
         keep: &[bool],
         s2: f64,
@@ -466,7 +475,7 @@ mod tests {
         assert!((loss - lq).abs() < 1e-8 * lq);
         // over-compensation: the compensated normal matrix is not positive definite
         assert!(solve_bc(&w, 0, &phi, &r, &keep, 1e6).is_none());
-        assert!(solve_bc(&w, 0, &[], &[], &[], 0.1).is_none());
+        assert!(solve_bc(&w, 0, &RowMatrix::default(), &[], &[], 0.1).is_none());
     }
 
     fn tr(integrator: bool, drop_a0: bool, noise_var: f64) -> Transform {

@@ -31,8 +31,76 @@ pub struct Transform {
 
 /// The window rows for a structure `(n, m)` and delay `theta`.
 pub(super) struct Rows {
-    pub(super) phi: Vec<Vec<f64>>,
+    pub(super) phi: RowMatrix,
     pub(super) r: Vec<f64>,
+}
+
+/// Rows of equal length in one row-major allocation (the regression matrix: one row per
+/// window; the delay scan builds thousands of them per fit).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(super) struct RowMatrix {
+    data: Vec<f64>,
+    cols: usize,
+    rows: usize,
+}
+
+impl RowMatrix {
+    pub(super) fn with_capacity(rows: usize, cols: usize) -> RowMatrix {
+        RowMatrix {
+            data: Vec::with_capacity(rows * cols),
+            cols,
+            rows: 0,
+        }
+    }
+
+    /// Append a row of `cols` values (`cols >= 1`).
+    pub(super) fn push_iter(&mut self, row: impl IntoIterator<Item = f64>) {
+        assert!(self.cols > 0, "a row without columns");
+        let before = self.data.len();
+        self.data.extend(row);
+        assert_eq!(
+            self.data.len() - before,
+            self.cols,
+            "a row of the wrong length"
+        );
+        self.rows += 1;
+    }
+
+    pub(super) fn len(&self) -> usize {
+        self.rows
+    }
+
+    pub(super) fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub(super) fn is_empty(&self) -> bool {
+        self.rows == 0
+    }
+
+    pub(super) fn iter(&self) -> std::slice::ChunksExact<'_, f64> {
+        // a matrix without columns has no rows (`push_iter` refuses them)
+        self.data.chunks_exact(self.cols.max(1))
+    }
+}
+
+impl std::ops::Index<usize> for RowMatrix {
+    type Output = [f64];
+    fn index(&self, i: usize) -> &[f64] {
+        assert!(i < self.rows, "row {i} of {}", self.rows);
+        &self.data[i * self.cols..(i + 1) * self.cols]
+    }
+}
+
+impl From<Vec<Vec<f64>>> for RowMatrix {
+    fn from(rows: Vec<Vec<f64>>) -> RowMatrix {
+        let cols = rows.first().map_or(0, Vec::len);
+        let mut m = RowMatrix::with_capacity(rows.len(), cols);
+        for row in rows {
+            m.push_iter(row);
+        }
+        m
+    }
 }
 
 /// Kernel `K = d^q/dsigma^q [sigma^N (1 - sigma)^N]` and its derivatives `K^(-1) .. K^(nn)`.
@@ -138,8 +206,10 @@ pub(super) fn build_rows(
 ) -> Rows {
     let (nn, l) = (w.nn, w.l);
     let sgn = |k: usize| if k % 2 == 0 { 1.0 } else { -1.0 };
-    let mut phi = Vec::with_capacity(w.t0.len());
+    let lo = usize::from(integrator || drop_a0);
+    let mut phi = RowMatrix::with_capacity(w.t0.len(), nn - lo + m + 1);
     let mut r = Vec::with_capacity(w.t0.len());
+    let mut row = Vec::with_capacity(nn - lo + m + 1);
     // the exact input transform of a piecewise-constant u telescopes over the switches:
     // sum_pieces level (F(b) - F(a)) = level_end F(1) - level_start F(0)
     //                                  + sum_switches (level_before - level_after) F(s_k)
@@ -179,8 +249,8 @@ pub(super) fn build_rows(
             level = next;
             k += 1;
         }
-        let mut row = Vec::with_capacity(nn + m + 1);
-        for i in usize::from(integrator || drop_a0)..nn {
+        row.clear();
+        for i in lo..nn {
             row.push(-sgn(i) * w.y[q][i]);
         }
         for (j, (&a, &(f0, f1))) in acc.iter().zip(&ends).enumerate() {
@@ -193,7 +263,7 @@ pub(super) fn build_rows(
                 row.push(sgn(j) * acc * l.powi(1 - j as i32));
             }
         }
-        phi.push(row);
+        phi.push_iter(row.iter().copied());
         r.push(sgn(nn) * w.y[q][nn]);
     }
     Rows { phi, r }
@@ -223,6 +293,23 @@ fn delayed_output(x: &Experiment, k: &Poly, ws: f64, l: f64) -> f64 {
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
+
+    #[test]
+    fn a_row_matrix_keeps_its_rows() {
+        let rows = vec![vec![1.0, 2.0, 3.0], vec![4.0, 5.0, 6.0]];
+        let m = RowMatrix::from(rows.clone());
+        assert_eq!((m.len(), m.cols(), m.is_empty()), (2, 3, false));
+        assert_eq!(&m[1], &[4.0, 5.0, 6.0][..]);
+        let back: Vec<Vec<f64>> = m.iter().map(<[f64]>::to_vec).collect();
+        assert_eq!(back, rows);
+        assert!(RowMatrix::default().is_empty());
+        assert_eq!(RowMatrix::default().iter().count(), 0);
+        let short = std::panic::catch_unwind(|| {
+            let mut m = RowMatrix::with_capacity(1, 3);
+            m.push_iter([1.0, 2.0]);
+        });
+        assert!(short.is_err(), "a short row is refused");
+    }
 
     /// `d^d/ds^d [s^N (1 - s)^N]` at `s` from the binomial expansion
     /// `sum_k C(N, k) (-1)^k s^(N + k)`, differentiated term by term; `d = -1` is the

@@ -552,19 +552,7 @@ fn covariance_band(
         .take_while(|&sh| sh < wv.len())
         .map(|sh| s2 * (0..wv.len() - sh).map(|k| wv[k] * wv[k + sh]).sum::<f64>())
         .collect();
-    let jtj = jac.transpose() * &jac;
-    let inv = jtj.try_inverse().ok_or("the normal matrix is singular")?;
-    let mut mid = DMatrix::<f64>::zeros(p + 1, p + 1);
-    for i in 0..q {
-        mid += jac.row(i).transpose() * jac.row(i) * acf[0];
-        for (l, c) in acf.iter().enumerate().skip(1) {
-            if i + l < q {
-                let t = jac.row(i).transpose() * jac.row(i + l) * *c;
-                mid += &t + t.transpose();
-            }
-        }
-    }
-    let cov = &inv * mid * &inv;
+    let cov = sandwich_covariance(jac, &acf)?;
     let sup = support(r, s, o);
     let points = band_frequencies(&sup)
         .into_iter()
@@ -576,6 +564,46 @@ fn covariance_band(
         parameter_std: (0..=p).map(|k| cov[(k, k)].max(0.0).sqrt()).collect(),
         points,
     })
+}
+
+/// The covariance `(J'J)^-1 J' A J (J'J)^-1` of a least-squares estimate whose rows have
+/// correlated noise of covariance `A` (banded: `A[i][i + l] = acf[l]`, the rows' noise
+/// covariance at a lag of `l` rows). With the QR factors of `J` with unit columns,
+/// `J D^-1 = Q R`, it is `D^-1 R^-1 (Q' A Q) R^-T D^-1`: the middle term is formed from the
+/// orthonormal `Q`, never from `J`. The normal matrix would square the condition, and
+/// `(J'J)^-1 M (J'J)^-1` with `M = J' A J` cancels to the square of it again (a fit's delay
+/// column and its other columns differ by orders of magnitude); that form lost the band's
+/// leading digits on ill-conditioned fits.
+fn sandwich_covariance(jac: DMatrix<f64>, acf: &[f64]) -> Result<DMatrix<f64>, String> {
+    let (q, p) = jac.shape();
+    if q <= p {
+        return Err(format!("{q} rows for {p} parameters"));
+    }
+    let norms: Vec<f64> = (0..p).map(|k| jac.column(k).norm().max(1e-300)).collect();
+    let mut js = jac;
+    for (k, nk) in norms.iter().enumerate() {
+        js.column_mut(k).scale_mut(1.0 / nk);
+    }
+    let qr = js.qr();
+    let (qm, rmat) = (qr.q(), qr.r());
+    let rinv = rmat
+        .solve_upper_triangular(&DMatrix::identity(p, p))
+        .filter(|m| m.iter().all(|v| v.is_finite()))
+        .ok_or("the regression matrix is rank deficient")?;
+    let mut mid = DMatrix::<f64>::zeros(p, p);
+    for i in 0..q {
+        mid += qm.row(i).transpose() * qm.row(i) * acf[0];
+        for (l, c) in acf.iter().enumerate().skip(1) {
+            if i + l < q {
+                let t = qm.row(i).transpose() * qm.row(i + l) * *c;
+                mid += &t + t.transpose();
+            }
+        }
+    }
+    let scaled = &rinv * mid * rinv.transpose();
+    Ok(DMatrix::from_fn(p, p, |k, l| {
+        scaled[(k, l)] / (norms[k] * norms[l])
+    }))
 }
 
 /// `G(jw)` and its covariance from the gradient in `(a_off.., b.., theta)`.
@@ -817,4 +845,69 @@ pub fn steer_by_type(
         }
     }
     (first, None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A regression matrix with columns of very different scales, two of them nearly collinear
+    /// (scaled condition about 1e6): the rows' `J` and the sandwich's middle term.
+    fn ill_conditioned(q: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(q, 4, |i, k| {
+            let t = i as f64;
+            match k {
+                0 => 1e4 * (0.1 * t).sin(),
+                1 => (0.1 * t).sin() + 1e-6 * (0.37 * t).cos(),
+                2 => 1e-3 * t / q as f64,
+                _ => (0.05 * t).cos(),
+            }
+        })
+    }
+
+    /// The sandwich by a second method: with the SVD of the unit-column matrix,
+    /// `J D^-1 = U S V'`, it is `D^-1 V S^-1 (U' A U) S^-1 V' D^-1`, with the dense `A`.
+    fn by_svd(jac: &DMatrix<f64>, acf: &[f64]) -> DMatrix<f64> {
+        let (q, p) = jac.shape();
+        let d: Vec<f64> = (0..p).map(|k| jac.column(k).norm()).collect();
+        let js = DMatrix::from_fn(q, p, |i, k| jac[(i, k)] / d[k]);
+        let svd = js.svd(true, true);
+        let (u, v) = (svd.u.unwrap(), svd.v_t.unwrap().transpose());
+        let sv = svd.singular_values;
+        let a = DMatrix::from_fn(q, q, |i, j| acf.get(i.abs_diff(j)).copied().unwrap_or(0.0));
+        let uau = u.transpose() * a * &u;
+        let vs = DMatrix::from_fn(p, p, |k, j| v[(k, j)] / sv[j]);
+        let s = &vs * uau * vs.transpose();
+        DMatrix::from_fn(p, p, |k, l| s[(k, l)] / (d[k] * d[l]))
+    }
+
+    #[test]
+    fn the_sandwich_covariance_survives_an_ill_conditioned_fit() {
+        let acf = [1.0, 0.3, 0.05];
+        let jac = ill_conditioned(200);
+        let cov = sandwich_covariance(jac.clone(), &acf).unwrap();
+        let want = by_svd(&jac, &acf);
+        for k in 0..4 {
+            for l in 0..4 {
+                let scale = (want[(k, k)] * want[(l, l)]).sqrt();
+                assert!(
+                    (cov[(k, l)] - want[(k, l)]).abs() <= 1e-8 * scale,
+                    "({k}, {l}): {} against {}",
+                    cov[(k, l)],
+                    want[(k, l)]
+                );
+            }
+        }
+        // white row noise of variance s2 on a well-conditioned J: the textbook s2 (J'J)^-1
+        let well = DMatrix::from_fn(50, 2, |i, k| if k == 0 { 1.0 } else { i as f64 });
+        let cov = sandwich_covariance(well.clone(), &[0.25]).unwrap();
+        let want = (well.transpose() * &well).try_inverse().unwrap() * 0.25;
+        assert!(
+            (&cov - &want).norm() <= 1e-12 * want.norm(),
+            "{cov} against {want}"
+        );
+        // a repeated column has no covariance
+        let twice = DMatrix::from_fn(20, 2, |i, _| i as f64 + 1.0);
+        assert!(sandwich_covariance(twice, &[1.0]).is_err());
+    }
 }
