@@ -910,4 +910,168 @@ mod tests {
         let twice = DMatrix::from_fn(20, 2, |i, _| i as f64 + 1.0);
         assert!(sandwich_covariance(twice, &[1.0]).is_err());
     }
+
+    fn fit(a: Vec<f64>, b: Vec<f64>, theta: f64) -> super::super::Fit {
+        super::super::Fit {
+            n: a.len(),
+            m: b.len() - 1,
+            theta,
+            a,
+            b,
+            loss: 0.0,
+            rows_used: 10,
+            rows_total: 10,
+            condition: 1.0,
+        }
+    }
+
+    /// `G(jw) = B(jw) e^(-theta jw) / A(jw)` of a parameter vector `(a_off.., b.., theta)`.
+    fn g_of(f: &super::super::Fit, off: usize, par: &[f64], w: f64) -> Complex64 {
+        let s = Complex64::new(0.0, w);
+        let na = f.a.len() - off;
+        let mut a = s.powu(f.a.len() as u32);
+        for (i, c) in f.a.iter().enumerate() {
+            let c = if i < off { *c } else { par[i - off] };
+            a += c * s.powu(i as u32);
+        }
+        let mut b = Complex64::new(0.0, 0.0);
+        for j in 0..f.b.len() {
+            b += par[na + j] * s.powu(j as u32);
+        }
+        b * (-s * par[par.len() - 1]).exp() / a
+    }
+
+    /// The covariance of `(Re G, Im G)` at a point from the gradient in the parameters, held
+    /// against a central difference of `G` in each parameter (a second method), and the
+    /// ellipse's semi-axes against the eigenvalues of that 2 x 2 covariance.
+    #[test]
+    fn a_band_point_is_the_linearised_covariance_of_g() {
+        // (0.3 s + 0.8) e^(-0.7 s)/(s^2 + 1.1 s + 0.4), a_0 dropped (off = 1) and kept
+        let f = fit(vec![0.4, 1.1], vec![0.8, 0.3], 0.7);
+        let g = super::super::model_of(&f).unwrap();
+        for off in [0, 1] {
+            let par: Vec<f64> = f.a[off..]
+                .iter()
+                .chain(&f.b)
+                .copied()
+                .chain([f.theta])
+                .collect();
+            let p = par.len();
+            // an SPD covariance with correlations
+            let l = DMatrix::from_fn(p, p, |i, j| {
+                if j <= i {
+                    0.1 * (1.0 + i as f64) / (1.0 + (i - j) as f64)
+                } else {
+                    0.0
+                }
+            });
+            let cov = &l * l.transpose();
+            for w in [0.0, 0.3, 1.7, 6.0] {
+                let pt = band_point(&g, &f, off, f.a.len() - off, &cov, w);
+                let gv = g_of(&f, off, &par, w);
+                assert!((pt.re - gv.re).abs() < 1e-12 && (pt.im - gv.im).abs() < 1e-12);
+                let grad: Vec<Complex64> = (0..p)
+                    .map(|k| {
+                        let h = 1e-6 * par[k].abs().max(1.0);
+                        let (mut up, mut dn) = (par.clone(), par.clone());
+                        up[k] += h;
+                        dn[k] -= h;
+                        (g_of(&f, off, &up, w) - g_of(&f, off, &dn, w)) / (2.0 * h)
+                    })
+                    .collect();
+                let mut want = [0.0; 3];
+                for k in 0..p {
+                    for j in 0..p {
+                        want[0] += grad[k].re * cov[(k, j)] * grad[j].re;
+                        want[1] += grad[k].re * cov[(k, j)] * grad[j].im;
+                        want[2] += grad[k].im * cov[(k, j)] * grad[j].im;
+                    }
+                }
+                let scale = want[0] + want[2];
+                for (got, want) in pt.cov.iter().zip(want) {
+                    assert!(
+                        (got - want).abs() <= 1e-7 * scale,
+                        "off {off} w {w}: {:?} against {want:?}",
+                        pt.cov
+                    );
+                }
+                let c2 = nalgebra::Matrix2::new(pt.cov[0], pt.cov[1], pt.cov[1], pt.cov[2]);
+                let mut eig: Vec<f64> = c2.symmetric_eigen().eigenvalues.iter().copied().collect();
+                eig.sort_by(|x, y| y.partial_cmp(x).unwrap());
+                for (axis, e) in pt.semi_axes.iter().zip(&eig) {
+                    let want = (CHI2_2_95 * e.max(0.0)).sqrt();
+                    assert!(
+                        (axis - want).abs() <= 1e-9 * scale.sqrt(),
+                        "{axis} against {want}"
+                    );
+                }
+                assert!(pt.semi_axes[0] >= pt.semi_axes[1]);
+                if w == 0.0 {
+                    // G(0) is real: the ellipse degenerates to a segment
+                    assert!(pt.cov[2].abs() < 1e-20 && pt.semi_axes[1] < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn band_frequencies_span_the_support() {
+        let sup = |dc: bool| Support {
+            dc,
+            relay_frequency: 1.0,
+            w90: None,
+            low: 0.2,
+            high: 3.0,
+            note: String::new(),
+        };
+        let with_dc = band_frequencies(&sup(true));
+        assert_eq!(with_dc.len(), 11);
+        for (k, w) in with_dc.iter().enumerate() {
+            assert!((w - 0.3 * k as f64).abs() < 1e-12, "{with_dc:?}");
+        }
+        // without the DC gain only the upper half of the range [high / 2, high]
+        let without = band_frequencies(&sup(false));
+        for (k, w) in without.iter().enumerate() {
+            assert!((w - (1.5 + 0.15 * k as f64)).abs() < 1e-12, "{without:?}");
+        }
+    }
+
+    /// Points on and off the 95 % ellipse of a correlated covariance, from its eigenvectors;
+    /// and the degenerate (real) point at DC.
+    #[test]
+    fn a_band_contains_the_points_of_its_ellipse() {
+        let cov = [0.04, 0.015, 0.01];
+        let point = |re: f64, im: f64, cov: [f64; 3]| BandPoint {
+            w: 1.0,
+            re,
+            im,
+            cov,
+            semi_axes: [0.0; 2],
+        };
+        let band = Band {
+            level: 0.95,
+            noise_std: 0.1,
+            parameter_std: vec![],
+            points: vec![point(0.5, -0.2, cov), point(1.2, 0.0, [0.09, 0.0, 0.0])],
+        };
+        let c2 = nalgebra::Matrix2::new(cov[0], cov[1], cov[1], cov[2]);
+        let e = c2.symmetric_eigen();
+        for k in 0..2 {
+            let v = e.eigenvectors.column(k);
+            let r = (CHI2_2_95 * e.eigenvalues[k]).sqrt();
+            for sign in [1.0, -1.0] {
+                for (f, inside) in [(0.999, true), (1.001, false)] {
+                    let z = Complex64::new(0.5 + sign * f * r * v[0], -0.2 + sign * f * r * v[1]);
+                    assert_eq!(band.contains(0, z), inside, "axis {k} sign {sign} x {f}");
+                }
+            }
+        }
+        // the segment: |dr| <= sqrt(chi2 * 0.09) = 0.734 on the real axis, nothing off it
+        let half = (CHI2_2_95 * 0.09).sqrt();
+        assert!(band.contains(1, Complex64::new(1.2 + 0.999 * half, 0.0)));
+        assert!(band.contains(1, Complex64::new(1.2 - 0.999 * half, 0.0)));
+        assert!(!band.contains(1, Complex64::new(1.2 + 1.001 * half, 0.0)));
+        assert!(!band.contains(1, Complex64::new(1.2, 1e-6)));
+        assert!(band.contains(1, Complex64::new(1.2, 1e-10)));
+    }
 }
