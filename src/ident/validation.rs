@@ -1073,5 +1073,26 @@ mod tests {
         assert!(!band.contains(1, Complex64::new(1.2 + 1.001 * half, 0.0)));
         assert!(!band.contains(1, Complex64::new(1.2, 1e-6)));
         assert!(band.contains(1, Complex64::new(1.2, 1e-10)));
+        // the segment's width off the axis is 1e-9 (1 + |G|) = 2.2e-9 here
+        assert!(band.contains(1, Complex64::new(1.2, 1.5e-9)));
+        assert!(!band.contains(1, Complex64::new(1.2, 2.5e-9)));
+        // tiny but proper ellipses are no segments: a round one of std 1e-4 (det 1e-16), and a
+        // thin one along (1, 1) (det 1e-22, relative 1e-6; minor axis variance 5e-15)
+        let tiny = |cov: [f64; 3]| Band {
+            points: vec![point(0.5, -0.2, cov)],
+            ..band.clone()
+        };
+        let round = tiny([1e-8, 0.0, 1e-8]);
+        let r = (CHI2_2_95 * 1e-8f64).sqrt();
+        assert!(round.contains(0, Complex64::new(0.5, -0.2 + 0.5 * r)));
+        assert!(!round.contains(0, Complex64::new(0.5, -0.2 + 1.01 * r)));
+        let b = (1e-16f64 - 1e-22).sqrt();
+        let thin = tiny([1e-8, b, 1e-8]);
+        let minor = (CHI2_2_95 * 1e-22 / (1e-8 + b)).sqrt();
+        let along = |f: f64| {
+            let d = f * minor / 2f64.sqrt();
+            Complex64::new(0.5 + d, -0.2 - d)
+        };
+        assert!(thin.contains(0, along(0.5)) && !thin.contains(0, along(1.5)));
     }
 }
