@@ -655,6 +655,15 @@ mod tests {
         assert_eq!(r.windows.periods, actual_length(p, x.dt) / p);
         assert!((r.windows.step - (p / 8.0 / x.dt).round() * x.dt).abs() < 1e-12);
         assert!(r.windows.candidates.is_empty());
+        // the AIC's q_eff is the span over L, also for a record that does not start at 0
+        let mut late = x.clone();
+        late.t.iter_mut().for_each(|t| *t += 100.0);
+        late.switches.iter_mut().for_each(|sw| sw.0 += 100.0);
+        let rl = identify(&late, &settings(None, None)).unwrap();
+        for c in &rl.candidates {
+            let want = q_eff * c.loss.max(1e-300).ln() + 2.0 * (c.n + c.m + 2) as f64;
+            assert!((c.aic - want).abs() < 1e-9 * want.abs(), "{c:?}");
+        }
         // a fixed order takes that structure
         let r2 = identify(&x, &settings(Some(2), Some(1))).unwrap();
         assert_eq!((r2.fit.n, r2.fit.m), (2, 1));
@@ -679,6 +688,15 @@ mod tests {
             assert!(matches!(e, Err(IdentError::Invalid(_))), "{l}");
         }
         assert!(identify_with(&x, &s, &with(WindowChoice::Value(0.9 * span), None)).is_err());
+        // the span is the record's own (end minus start), not its end time: the same record
+        // from t = 100 s rejects L = 45 s (span 40 s)
+        let mut late = x.clone();
+        late.t.iter_mut().for_each(|t| *t += 100.0);
+        late.switches.iter_mut().for_each(|sw| sw.0 += 100.0);
+        let e = identify_with(&late, &s, &with(WindowChoice::Value(45.0), None));
+        assert!(matches!(e, Err(IdentError::Invalid(_))), "{e:?}");
+        let r_late = identify_with(&late, &s, &with(WindowChoice::Value(3.2), None)).unwrap();
+        assert!((r_late.fit.theta - 0.5).abs() < 1e-3);
         // auto: four lengths, the smallest |J| x condition
         let a = identify_with(&x, &s, &with(WindowChoice::Auto, None)).unwrap();
         assert_eq!(a.windows.choice, "auto");
@@ -703,7 +721,94 @@ mod tests {
         si.integrator = true;
         let e = identify_with(&x, &si, &with(WindowChoice::Period, Some(1.0)));
         assert!(matches!(e, Err(IdentError::Invalid(_))));
-        assert!(identify_with(&x, &s, &with(WindowChoice::Period, Some(1.0))).is_ok());
+        // with an inner loop the record is not the plant's own relay test: no ATV baseline
+        let ri = identify_with(&x, &s, &with(WindowChoice::Period, Some(1.0))).unwrap();
+        assert!(ri.atv.is_none());
+    }
+
+    /// The automatic order: the smallest structure at the noise floor, which for a noise-free
+    /// record of a second- or third-order plant is that plant exactly (2/(s^2 + 3s + 2) and
+    /// 50/(s^3 + 16 s^2 + 65 s + 50), theta 0.5), not the first candidate (1, 0).
+    #[test]
+    fn identify_higher_orders_exactly() {
+        for (g, a, b) in [
+            ("exp(-0.5s)/((s+1)(0.5s+1))", vec![2.0, 3.0], 2.0),
+            (
+                "exp(-0.5s)/((s+1)(0.2s+1)(0.1s+1))",
+                vec![50.0, 65.0, 16.0],
+                50.0,
+            ),
+        ] {
+            let x = rec(g, false, 40.0);
+            let r = identify(&x, &settings(None, None)).unwrap();
+            assert_eq!((r.fit.n, r.fit.m), (a.len(), 0), "{g}");
+            for (u, v) in r.fit.a.iter().zip(&a) {
+                assert!((u - v).abs() < 1e-3 * v, "{g}: {:?}", r.fit);
+            }
+            assert!((r.fit.b[0] - b).abs() < 1e-3 * b, "{g}: {:?}", r.fit);
+            assert!((r.fit.theta - 0.5).abs() < 1e-3, "{g}: {:?}", r.fit);
+        }
+    }
+
+    /// A relay test around the inner loop `u = K (v - y)`, K = 0.5, of exp(-0.5 s)/(s + 1):
+    /// the plant itself comes back (A = s + 1, B = 1, theta 0.5), stable, and without the ATV
+    /// baseline (the record is not the plant's own relay test).
+    #[test]
+    fn identify_through_an_inner_loop() {
+        let g = Plant::parse("exp(-0.5s)/(s+1)").unwrap();
+        let e = RelayExperiment {
+            relay: BIASED,
+            integrator: false,
+            duration: 40.0,
+            dt: 0.01,
+            noise_std: 0.0,
+            seed: 1,
+            load: None,
+            sampled: false,
+        };
+        let r = crate::sim::inner::inner_relay_experiment(&g, &e, 0.5).unwrap();
+        let x = Experiment::from_columns(r.t, r.u, r.y).unwrap();
+        let o = IdentOptions {
+            window: WindowChoice::Period,
+            inner_gain: Some(0.5),
+        };
+        let id = identify_with(&x, &settings(Some(1), None), &o).unwrap();
+        assert!(
+            (id.fit.a[0] - 1.0).abs() < 1e-3 && (id.fit.b[0] - 1.0).abs() < 1e-3,
+            "{:?}",
+            id.fit
+        );
+        assert!((id.fit.theta - 0.5).abs() < 1e-3);
+        assert_eq!(id.plant.class(), crate::model::PlantClass::Stable);
+        assert!(id.atv.is_none());
+    }
+
+    /// A record shorter than two relay periods is refused (the figures of a 40 s record with a
+    /// period of 20.5 s: 40 < 41), one of exactly two periods or more is fitted.
+    #[test]
+    fn a_record_of_less_than_two_periods_is_refused() {
+        // from t = 100 s: the span is the end minus the start
+        let mut x = rec("exp(-0.5s)/(s+1)", false, 40.0);
+        x.t.iter_mut().for_each(|t| *t += 100.0);
+        x.switches.iter_mut().for_each(|sw| sw.0 += 100.0);
+        let s = settings(Some(1), None);
+        let o = IdentOptions::default();
+        let rf = relay_figures(&x).unwrap();
+        let span = x.t[x.t.len() - 1] - x.t[0];
+        let long = RelayFigures {
+            period: 0.5 * span + 0.5,
+            ..rf
+        };
+        let e = identify_at(&x, &s, &o, &long, rf.period);
+        assert!(
+            matches!(&e, Err(IdentError::Data(m)) if m.contains("two relay periods")),
+            "{e:?}"
+        );
+        let exact = RelayFigures {
+            period: 0.5 * span,
+            ..rf
+        };
+        assert!(identify_at(&x, &s, &o, &exact, rf.period).is_ok());
     }
 
     #[test]
@@ -722,6 +827,29 @@ mod tests {
         assert!(fit.rows_used > 100);
         let (_, f2) = identify_joint_with(&plain, &integ, 2, 1).unwrap();
         assert_eq!((f2.n, f2.m, f2.a.len(), f2.b.len()), (2, 1, 2, 2));
+        // each block is normalised by its own |r|: scaling one record's u and y by 10 leaves
+        // the fit unchanged, also where the model cannot fit both exactly (a first-order fit of
+        // a second-order plant, whose blocks pull the parameters apart)
+        let g2 = "exp(-0.3s)/((s+1)(0.5s+1))";
+        let (p2, i2) = (rec(g2, false, 40.0), rec(g2, true, 60.0));
+        let mut i2x = i2.clone();
+        i2x.u.iter_mut().for_each(|v| *v *= 10.0);
+        i2x.y.iter_mut().for_each(|v| *v *= 10.0);
+        i2x.switches.iter_mut().for_each(|sw| sw.1 *= 10.0);
+        let mut p2x = p2.clone();
+        p2x.u.iter_mut().for_each(|v| *v *= 10.0);
+        p2x.y.iter_mut().for_each(|v| *v *= 10.0);
+        p2x.switches.iter_mut().for_each(|sw| sw.1 *= 10.0);
+        let (_, fa) = identify_joint(&p2, &i2, 1).unwrap();
+        assert!(fa.loss > 1e-6, "{fa:?}");
+        for (pp, ii) in [(&p2, &i2x), (&p2x, &i2)] {
+            let (_, fb) = identify_joint(pp, ii, 1).unwrap();
+            for (u, v) in fa.a.iter().chain(&fa.b).zip(fb.a.iter().chain(&fb.b)) {
+                assert!((u - v).abs() < 1e-9 * u.abs(), "{fa:?} against {fb:?}");
+            }
+            assert!((fa.theta - fb.theta).abs() < 1e-9, "{fa:?} against {fb:?}");
+            assert!((fa.loss - fb.loss).abs() < 1e-9 * fa.loss);
+        }
         for (n, k) in [(0, 0), (4, 0), (2, 2)] {
             assert!(matches!(
                 identify_joint_with(&plain, &integ, n, k),
