@@ -487,7 +487,7 @@ fn phase_levels(from: f64, to: f64, open_from: bool, open_to: bool) -> Vec<f64> 
         let inside_hi = if (hi == from && open_from) || (hi == to && open_to) {
             lev < hi - tol
         } else {
-            lev < hi
+            lev <= hi
         };
         if inside_lo && inside_hi {
             v.push(lev);
@@ -1296,7 +1296,7 @@ mod tests {
 
     /// Counting by hand: the odd multiples of pi strictly inside an interval, the levels
     /// -(2m+1) pi met along a monotone piece (in the order met, open ends excluded to 1e-12,
-    /// the closed lower end included), and the tie-break of a limit angle at an odd multiple.
+    /// closed ends included), and the tie-break of a limit angle at an odd multiple.
     #[test]
     fn levels_and_odd_multiples() {
         assert_eq!(odd_pi_inside(0.0, 2.0 * PI), 1);
@@ -1325,6 +1325,69 @@ mod tests {
         assert_eq!(lv(-3.0 * PI, -PI, true, true), Vec::<f64>::new());
         assert_eq!(lv(-2.0 * PI, -PI + 1e-13, true, false), vec![-PI]);
         assert_eq!(lv(-2.0 * PI, -PI + 1e-13, true, true), Vec::<f64>::new());
+        // a closed upper end on a level (a decreasing piece that starts there) includes it,
+        // as a closed lower end does: the piece before ends there open
+        assert_eq!(lv(-PI, -2.0 * PI, false, true), vec![-PI]);
+        assert_eq!(lv(-3.0 * PI, -5.0 * PI, false, true), vec![-3.0 * PI]);
+        assert_eq!(lv(-5.0 * PI, -3.0 * PI, false, true), vec![-5.0 * PI]);
+    }
+
+    /// The same counts at positive phases several pi up (the ranges of m are computed from
+    /// both ends) and the open ends' tolerance 1e-12 (1 + |level|) for phase_levels and
+    /// 1e-12 (1 + max(|lo|, |hi|)) for odd_pi_inside: 4.14e-12 at pi, 7.28e-12 at (pi, 2 pi).
+    #[test]
+    fn levels_at_positive_phases_and_open_end_tolerances() {
+        let (p9, p7, p5, p3) = (9.0 * PI, 7.0 * PI, 5.0 * PI, 3.0 * PI);
+        assert_eq!(
+            phase_levels(10.0 * PI + 0.5, 2.0 * PI + 0.5, true, true),
+            vec![p9, p7, p5, p3]
+        );
+        assert_eq!(
+            phase_levels(2.0 * PI + 0.5, 10.0 * PI + 0.5, false, true),
+            vec![p3, p5, p7, p9]
+        );
+        assert_eq!(odd_pi_inside(2.0 * PI + 0.5, 10.0 * PI), 4);
+        assert_eq!(odd_pi_inside(2.0 * PI + 0.5, 10.0 * PI + 0.5), 4);
+        assert_eq!(odd_pi_inside(10.0 * PI + 0.5, 20.0 * PI), 5);
+        let none = Vec::<f64>::new();
+        for (d, want) in [(1e-12, &none), (3.6e-12, &none), (5e-12, &vec![-PI])] {
+            assert_eq!(&phase_levels(-PI + d, -2.0 * PI, true, true), want, "{d}");
+            assert_eq!(&phase_levels(-2.0 * PI, -PI + d, true, true), want, "{d}");
+        }
+        for (d, want) in [(1e-12, 0), (7e-12, 0), (1e-11, 1)] {
+            assert_eq!(odd_pi_inside(PI - d, 2.0 * PI), want, "{d}");
+        }
+        for (d, want) in [(1e-12, 0), (3.6e-12, 0), (5e-12, 1)] {
+            assert_eq!(odd_pi_inside(0.0, PI + d), want, "{d}");
+        }
+    }
+
+    /// side() where e^{-10 s}/(s + 1) meets the real axis (10 w + atan w = k pi, bisected),
+    /// where Im L is 0 to rounding: it steps by the factor 1 + dir 1e-3 until |sin phi| >
+    /// 1e-12, so it gives the sign of Im L at w (1 + dir 1e-3), from e^{-10 j w}/(1 + j w).
+    #[test]
+    fn side_steps_off_a_crossing() {
+        let fl = Factored::new(&open("exp(-10*s)/(s+1)")).unwrap();
+        // the phase crossings -(2k+1) pi and, on the positive real axis, -2k pi
+        for k in 1..12 {
+            let lev = k as f64 * PI;
+            let (mut a, mut b) = (0.0f64, 10.0f64);
+            for _ in 0..200 {
+                let m = 0.5 * (a + b);
+                if 10.0 * m + m.atan() < lev {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            let w = 0.5 * (a + b);
+            assert!(fl.phase(w).sin().abs() <= 1e-12, "{k}");
+            for dir in [1.0, -1.0] {
+                let x = w * (1.0 + dir * 1e-3);
+                let l = Complex64::new(0.0, -10.0 * x).exp() / Complex64::new(1.0, x);
+                assert_eq!(side(&fl, w, dir), l.im.signum(), "{k} {dir}");
+            }
+        }
     }
 
     /// Closed forms of the end searches: ln w + c = 0 at w = e^{-c} below w = 1, 2w = 1/2 at
@@ -1344,6 +1407,19 @@ mod tests {
         assert_eq!(upper_end(&|w: f64| -w, 0.0, 1.0), None);
         let w = upper_end(&|w: f64| w, 100.0, 10.0).unwrap();
         assert_eq!(w, 100.0);
+        // the level is not reached: f(w_last) = 1 > -5 and rising; 2w < 3 below w_first = 1
+        assert_eq!(upper_end(&|w: f64| w, -5.0, 1.0), None);
+        // a level met at w_last itself is found there (a tail piece from a closed end)
+        assert_eq!(upper_end(&|w: f64| w, 10.0, 10.0), Some(10.0));
+        assert_eq!(lower_end(&|w: f64| 2.0 * w, 1.0, 3.0), None);
+        // a level met at w_first itself is the grid's, not the piece below it
+        assert_eq!(lower_end(&|w: f64| 2.0 * w, 1.0, 2.0), None);
+        // the search stops at 1e-300: ln w + 700 = 0 at 9.9e-305 is not found from 1e-150
+        assert_eq!(lower_end(&|w: f64| w.ln() + 700.0, 1e-150, 0.0), None);
+        // (e^-600 = 2.6e-261 is bracketed, though solve() places it only to its tolerance
+        // 1e-15 (1 + |w|), absolute at such w: anywhere in the bracket up to 1e-150)
+        let w = lower_end(&|w: f64| w.ln() + 600.0, 1e-150, 0.0).unwrap();
+        assert!(w > 0.0 && w <= 1e-150, "{w}");
         assert!((solve(&|w: f64| w * w, 2.0, 0.0, 3.0) - 2f64.sqrt()).abs() < 1e-14);
     }
 }
