@@ -307,6 +307,433 @@ mod tests {
         let p = 0.8 - 2.0 * (2.0 - 0.4f64.exp()).ln();
         assert!((c.period - p).abs() < 1e-9 * p, "{c:?}");
         assert!((c.amplitude - (0.4f64.exp() - 1.0)).abs() < 1e-9);
+        // a half period just above a long delay (T = 5.69 < 2 theta) and a tiny delay's
+        // (T = 2.0e-4, within 1e-3 of theta = 1e-4): the scan starts within 1e-3 theta of it
+        for th in [5.0f64, 1e-4] {
+            let c = cycle(&format!("exp(-{th}*s)/(s+1)")).unwrap();
+            let p = 2.0 * (2.0 * th.exp_m1()).ln_1p();
+            assert!((c.period - p).abs() < 1e-9 * p, "{th}: {c:?} against {p}");
+            assert!((c.amplitude + (-th).exp_m1()).abs() < 1e-9, "{th}: {c:?}");
+        }
+    }
+
+    /// The symmetric orbit of `(d + sum_i r_i/(s + p_i)) e^{-theta s}` (real distinct poles)
+    /// mode by mode, each `x' = -p x + r w` solved in closed form (input `-h` on `[0, theta)`,
+    /// `+h` on `[theta, T)`, `x(T) = -x(0)`): a second method against the matrix exponentials
+    /// of the code's companion realisation.
+    struct Modal {
+        modes: Vec<(f64, f64)>,
+        d: f64,
+        theta: f64,
+        h: f64,
+    }
+
+    impl Modal {
+        fn x0(&self, t: f64) -> Vec<f64> {
+            let th = self.theta;
+            self.modes
+                .iter()
+                .map(|&(r, p)| {
+                    let (a, b) = ((-p * (t - th)).exp(), (-p * t).exp());
+                    r * self.h / p * (2.0 * a - b - 1.0) / (1.0 + b)
+                })
+                .collect()
+        }
+
+        fn state(&self, x0: &[f64], s: f64) -> Vec<f64> {
+            let th = self.theta;
+            self.modes
+                .iter()
+                .zip(x0)
+                .map(|(&(r, p), &x)| {
+                    let k = r * self.h / p;
+                    let e = |t: f64| (-p * t).exp();
+                    if s < th {
+                        e(s) * x - (1.0 - e(s)) * k
+                    } else {
+                        let xt = e(th) * x - (1.0 - e(th)) * k;
+                        e(s - th) * xt + (1.0 - e(s - th)) * k
+                    }
+                })
+                .collect()
+        }
+
+        fn y(&self, x0: &[f64], s: f64) -> f64 {
+            let w = if s < self.theta { -self.h } else { self.h };
+            self.state(x0, s).iter().sum::<f64>() + self.d * w
+        }
+
+        /// The first half period above theta + 1e-3 with `y(0) = -eps`: 20,000 log-spaced points to
+        /// `t_hi`, then bisection.
+        fn half_period(&self, eps: f64, t_hi: f64) -> f64 {
+            let f = |t: f64| self.x0(t).iter().sum::<f64>() - self.d * self.h + eps;
+            let first = self.theta + 1e-3;
+            let n = 20000;
+            let mut prev = first;
+            for i in 1..=n {
+                let t = first * (t_hi / first).powf(i as f64 / n as f64);
+                if f(prev) * f(t) <= 0.0 {
+                    let (mut a, mut b) = (prev, t);
+                    for _ in 0..200 {
+                        let m = 0.5 * (a + b);
+                        if f(m) * f(a) > 0.0 {
+                            a = m;
+                        } else {
+                            b = m;
+                        }
+                    }
+                    return 0.5 * (a + b);
+                }
+                prev = t;
+            }
+            panic!("no half period below {t_hi}");
+        }
+
+        /// max |y| over the half period: 100,000 samples, the best refined by ternary search.
+        fn amplitude(&self, t: f64) -> f64 {
+            let x0 = self.x0(t);
+            let n = 100_000;
+            let g = |s: f64| self.y(&x0, s).abs();
+            let k = (1..n)
+                .max_by(|&a, &b| g(t * a as f64 / n as f64).total_cmp(&g(t * b as f64 / n as f64)))
+                .unwrap();
+            let (mut a, mut b) = (t * (k - 1) as f64 / n as f64, t * (k + 1) as f64 / n as f64);
+            for _ in 0..200 {
+                let (m1, m2) = (a + (b - a) / 3.0, b - (b - a) / 3.0);
+                if g(m1) < g(m2) {
+                    a = m1;
+                } else {
+                    b = m2;
+                }
+            }
+            g(0.5 * (a + b)).max(g(t * k as f64 / n as f64))
+        }
+
+        /// The spectral radius of the half-period map `x0 -> -x(T(x0))` (`T(x0)`: where `y`
+        /// next reaches `eps`, near `t`) from central differences of the map, for one or two
+        /// modes (the eigenvalues of the 2 x 2 difference Jacobian from its trace and
+        /// determinant).
+        fn spectral_radius(&self, eps: f64, t: f64) -> f64 {
+            let map = |x: &[f64]| -> Vec<f64> {
+                let g = |s: f64| self.y(x, s) - eps;
+                let (mut a, mut b) = (0.97 * t, 1.03 * t);
+                assert!(g(a) < 0.0 && g(b) > 0.0);
+                for _ in 0..200 {
+                    let m = 0.5 * (a + b);
+                    if g(m) < 0.0 {
+                        a = m;
+                    } else {
+                        b = m;
+                    }
+                }
+                self.state(x, 0.5 * (a + b)).iter().map(|v| -v).collect()
+            };
+            let x0 = self.x0(t);
+            let n = x0.len();
+            let dx = 1e-6;
+            let mut jac = vec![vec![0.0; n]; n];
+            for j in 0..n {
+                let (mut xp, mut xm) = (x0.clone(), x0.clone());
+                xp[j] += dx;
+                xm[j] -= dx;
+                let (fp, fm) = (map(&xp), map(&xm));
+                for i in 0..n {
+                    jac[i][j] = (fp[i] - fm[i]) / (2.0 * dx);
+                }
+            }
+            match n {
+                1 => jac[0][0].abs(),
+                2 => {
+                    let tr = jac[0][0] + jac[1][1];
+                    let det = jac[0][0] * jac[1][1] - jac[0][1] * jac[1][0];
+                    let disc = tr * tr - 4.0 * det;
+                    if disc >= 0.0 {
+                        (0.5 * tr.abs() + 0.5 * disc.sqrt()).abs()
+                    } else {
+                        det.sqrt()
+                    }
+                }
+                _ => panic!("one or two modes"),
+            }
+        }
+    }
+
+    fn modal(modes: &[(f64, f64)], d: f64, theta: f64, h: f64) -> Modal {
+        Modal {
+            modes: modes.to_vec(),
+            d,
+            theta,
+            h,
+        }
+    }
+
+    /// Orbits of two- and three-mode plants (a RHP pole, a zero, no delay, a direct term of
+    /// either sign, relay amplitudes 0.5 to 2.5, hysteresis 0 to 0.1) against the modal
+    /// solution: half period, amplitude and, for one or two modes, the spectral radius of the
+    /// half-period map from its difference Jacobian.
+    #[test]
+    fn orbits_match_the_modal_solution() {
+        let third = 1.0 / 3.0;
+        let cases: [(&str, Vec<(f64, f64)>, f64, f64, f64, f64); 10] = [
+            (
+                "exp(-0.3*s)/((s+1)*(s+2))",
+                vec![(1.0, 1.0), (-1.0, 2.0)],
+                0.0,
+                0.3,
+                1.0,
+                0.0,
+            ),
+            (
+                "exp(-0.3*s)/((s+1)*(s+2))",
+                vec![(1.0, 1.0), (-1.0, 2.0)],
+                0.0,
+                0.3,
+                2.5,
+                0.05,
+            ),
+            (
+                "exp(-0.1*s)/((s-1)*(s+2))",
+                vec![(third, -1.0), (-third, 2.0)],
+                0.0,
+                0.1,
+                1.0,
+                0.0,
+            ),
+            (
+                "(s+3)/((s-1)*(s+0.5))*exp(-0.05*s)",
+                vec![(4.0 / 1.5, -1.0), (-2.5 / 1.5, 0.5)],
+                0.0,
+                0.05,
+                1.0,
+                0.0,
+            ),
+            (
+                "1/((s+1)*(s+2)*(s+3))",
+                vec![(0.5, 1.0), (-1.0, 2.0), (0.5, 3.0)],
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+            ),
+            (
+                "(0.2*s+1.2)/(s+1)*exp(-0.5*s)",
+                vec![(1.0, 1.0)],
+                0.2,
+                0.5,
+                1.0,
+                0.0,
+            ),
+            (
+                "(0.8-0.2*s)/(s+1)*exp(-0.5*s)",
+                vec![(1.0, 1.0)],
+                -0.2,
+                0.5,
+                1.0,
+                0.0,
+            ),
+            (
+                "(0.2*s+1.2)/(s+1)*exp(-0.5*s)",
+                vec![(1.0, 1.0)],
+                0.2,
+                0.5,
+                2.0,
+                0.1,
+            ),
+            // 1/((s+1)(s+2)(s+3)) 100 times faster: the scan starts at 1e-3 of the fastest
+            // time scale (1/300 s), below its half period 9.6e-3 s
+            (
+                "1/((s+100)*(s+200)*(s+300))",
+                vec![(5e-5, 100.0), (-1e-4, 200.0), (5e-5, 300.0)],
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+            ),
+            (
+                "2*exp(-0.3*s)/(1.5*s+1)",
+                vec![(2.0 / 1.5, 1.0 / 1.5)],
+                0.0,
+                0.3,
+                0.5,
+                0.1,
+            ),
+        ];
+        for (expr, modes, d, theta, h, eps) in cases {
+            let m = modal(&modes, d, theta, h);
+            let t = m.half_period(eps, 40.0);
+            let c = symmetric_relay_cycle(&Plant::parse(expr).unwrap(), h, eps)
+                .unwrap_or_else(|e| panic!("{expr}: {e:?}"));
+            assert!(
+                (c.period - 2.0 * t).abs() < 1e-9 * t,
+                "{expr}: {c:?} against {t}"
+            );
+            assert!(
+                (c.frequency - std::f64::consts::PI / t).abs() < 1e-9 / t,
+                "{expr}"
+            );
+            let a = m.amplitude(t);
+            assert!(
+                (c.amplitude - a).abs() < 1e-8 * (1.0 + a),
+                "{expr}: {c:?} against {a}"
+            );
+            let dg = 4.0 * h / (std::f64::consts::PI * a);
+            assert!((c.describing_gain - dg).abs() < 1e-7 * dg, "{expr}");
+            assert_eq!((c.relay_amplitude, c.hysteresis), (h, eps));
+            if modes.len() <= 2 {
+                let rho = m.spectral_radius(eps, t);
+                assert!(
+                    (c.spectral_radius - rho).abs() < 1e-5,
+                    "{expr}: {c:?} against {rho}"
+                );
+            } else {
+                assert!(c.spectral_radius < 1.0);
+            }
+        }
+        // the FOPDT with hysteresis in closed form: e^{-(T - theta)/tau} = (K h - eps)/(2 K h
+        // - (K h - eps) e^{-theta/tau}), a = K h - (K h - eps) e^{-theta/tau} (K = 2, h = 1/2)
+        let c = symmetric_relay_cycle(&Plant::parse("2*exp(-0.3*s)/(1.5*s+1)").unwrap(), 0.5, 0.1)
+            .unwrap();
+        let e = (-0.2f64).exp();
+        let t = 0.3 + 1.5 * ((2.0 - 0.9 * e) / 0.9).ln();
+        assert!((c.period - 2.0 * t).abs() < 1e-9 * t, "{c:?}");
+        assert!((c.amplitude - (1.0 - 0.9 * e)).abs() < 1e-9, "{c:?}");
+        assert!(c.spectral_radius < 1e-12);
+    }
+
+    /// Orbits the acceptance rejects, against the modal solution: (s - 0.5)/((s - 1)(s + 0.5))
+    /// e^{-0.5 s} has one, unstable (spectral radius 2.047 from the difference Jacobian);
+    /// 1/((s - 1)(s + 0.5)) e^{-0.5 s} one where y reaches the level before the half period.
+    /// The unstable FOPDT with theta/tau > ln 2 and a first-order lag without delay have none.
+    #[test]
+    fn rejected_and_missing_orbits() {
+        // (s - 0.5)/((s - 1)(s + 0.5)): residues 0.5/1.5 at 1, -1/-1.5 at -0.5
+        let m = modal(&[(0.5 / 1.5, -1.0), (1.0 / 1.5, 0.5)], 0.0, 0.5, 1.0);
+        let t = m.half_period(0.0, 40.0);
+        let rho = m.spectral_radius(0.0, t);
+        let e = cycle("(s-0.5)/((s-1)*(s+0.5))*exp(-0.5*s)").unwrap_err();
+        assert_eq!(
+            e.reason,
+            "every periodic solution found is inadmissible or unstable"
+        );
+        assert_eq!(e.rejected.len(), 1, "{e:?}");
+        let (t_code, why) = &e.rejected[0];
+        assert!((t_code - t).abs() < 1e-9 * t, "{e:?} against {t}");
+        assert!(
+            why.contains(&format!("spectral radius {rho:.4}")),
+            "{why} against {rho}"
+        );
+        assert!(rho > 2.0);
+        // 1/((s - 1)(s + 0.5)): residues 1/1.5 at 1, -1/1.5 at -0.5; y > 0 before T
+        let m = modal(&[(1.0 / 1.5, -1.0), (-1.0 / 1.5, 0.5)], 0.0, 0.5, 1.0);
+        let t = m.half_period(0.0, 40.0);
+        let x0 = m.x0(t);
+        assert!((1..100).any(|k| m.y(&x0, t * k as f64 / 100.0) > 1e-3));
+        let e = cycle("1/((s-1)*(s+0.5))*exp(-0.5*s)").unwrap_err();
+        assert_eq!(e.rejected.len(), 1, "{e:?}");
+        assert!((e.rejected[0].0 - t).abs() < 1e-9 * t, "{e:?} against {t}");
+        assert!(e.rejected[0].1.contains("before the half period"), "{e:?}");
+        // none: 2 e^{T - theta} - e^T - 1 < 0 for theta > ln 2; (e^{-T} - 1)/(1 + e^{-T}) < 0
+        for (g, th) in [("exp(-0.7*s)/(s-1)", 0.7), ("1/(s+1)", 0.0)] {
+            let e = cycle(g).unwrap_err();
+            assert!(e.rejected.is_empty(), "{g}: {e:?}");
+            let want = format!("no symmetric periodic solution with half period in ({th}, ");
+            assert!(e.reason.starts_with(&want), "{g}: {e:?}");
+        }
+        // t_hi = 10 (theta + 4/slowest pole): 10 (0.7 + 4) = 47 for the first; 10 (1.5 + 4/0.5)
+        // = 95 for exp(-1.5 s)/(2s - 1) (theta/tau = 0.75 > ln 2: none either)
+        let e = cycle("exp(-1.5*s)/(2*s-1)").unwrap_err();
+        assert!(
+            e.reason.ends_with("(1.5, 95.0000]") && e.rejected.is_empty(),
+            "{e:?}"
+        );
+        assert!(cycle("exp(-0.7*s)/(s-1)")
+            .unwrap_err()
+            .reason
+            .ends_with("47.0000]"));
+        assert!(cycle("1/(s+1)").unwrap_err().reason.ends_with("40.0000]"));
+    }
+
+    /// An undamped plant e^{-0.1 s}/(s^2 + 1): e^{FT} + I is singular where e^{jT} = -1, so
+    /// the orbit equation's sign changes at T = (2k+1) pi (k = 0..6 below t_hi = 41) are poles,
+    /// rejected as such; the roots between them are inadmissible (y reaches the level early).
+    #[test]
+    fn poles_of_the_orbit_equation_are_not_roots() {
+        let e = cycle("exp(-0.1*s)/(s^2+1)").unwrap_err();
+        let pi = std::f64::consts::PI;
+        let poles: Vec<f64> = e
+            .rejected
+            .iter()
+            .filter(|r| r.1 == "a pole of the orbit equation, not a root")
+            .map(|r| r.0)
+            .collect();
+        assert_eq!(poles.len(), 7, "{e:?}");
+        for (k, t) in poles.iter().enumerate() {
+            assert!((t - (2 * k + 1) as f64 * pi).abs() < 1e-9, "{k}: {t}");
+        }
+        assert!(e
+            .rejected
+            .iter()
+            .all(|r| poles.contains(&r.0) || r.1.contains("before the half period")));
+        assert_eq!(e.rejected.len(), 13, "{e:?}");
+    }
+
+    /// A pure delay K e^{-theta s}: a square wave of amplitude K h and period 2 theta (the
+    /// output jumps theta after each switch); none for K < 0, K h <= eps or no delay. Settings
+    /// and models outside the method are refused with their reason.
+    #[test]
+    fn pure_delays_and_refused_inputs() {
+        let g = Plant::parse("2*exp(-0.7*s)").unwrap();
+        let c = symmetric_relay_cycle(&g, 0.5, 0.3).unwrap();
+        let pi = std::f64::consts::PI;
+        assert_eq!(c.period, 1.4);
+        assert!((c.frequency - 2.0 * pi / 1.4).abs() < 1e-15);
+        assert_eq!(c.amplitude, 1.0);
+        assert!((c.describing_gain - 4.0 * 0.5 / (pi * 1.0)).abs() < 1e-15);
+        assert_eq!(
+            (c.spectral_radius, c.relay_amplitude, c.hysteresis),
+            (0.0, 0.5, 0.3)
+        );
+        assert!(symmetric_relay_cycle(&g, 0.5, 0.99).is_ok());
+        for (expr, h, eps) in [
+            ("2*exp(-0.7*s)", 0.5, 1.0),
+            ("-2*exp(-0.7*s)", 0.5, 0.0),
+            ("2", 0.5, 0.0),
+        ] {
+            let e = symmetric_relay_cycle(&Plant::parse(expr).unwrap(), h, eps).unwrap_err();
+            assert!(
+                e.reason.starts_with("a static gain"),
+                "{expr} {h} {eps}: {e:?}"
+            );
+        }
+        let lag = Plant::parse("exp(-0.5*s)/(s+1)").unwrap();
+        for (h, eps) in [
+            (0.0, 0.0),
+            (-1.0, 0.0),
+            (f64::NAN, 0.0),
+            (f64::INFINITY, 0.0),
+            (1.0, -0.1),
+            (1.0, f64::NAN),
+            (1.0, f64::INFINITY),
+        ] {
+            let e = symmetric_relay_cycle(&lag, h, eps).unwrap_err();
+            assert!(
+                e.reason.starts_with("relay amplitude must be"),
+                "{h} {eps}: {e:?}"
+            );
+        }
+        let e = cycle("(s+2)/(s+1)").unwrap_err();
+        assert!(e.reason.contains("slides"), "{e:?}");
+        // (s^2 + 1)/(s + 1), which Plant::new refuses: built by hand
+        let improper = Plant {
+            tf: crate::model::Tf::new(
+                crate::model::Poly::new(vec![1.0, 0.0, 1.0]),
+                crate::model::Poly::new(vec![1.0, 1.0]),
+            )
+            .unwrap(),
+            delay: 0.0,
+        };
+        let e = symmetric_relay_cycle(&improper, 1.0, 0.0).unwrap_err();
+        assert!(e.reason.contains("improper"), "{e:?}");
     }
 }
 
@@ -435,5 +862,245 @@ pub fn stabilisability(g: &Plant, a: &super::PlantAnalysis) -> Stabilisability {
         relay_limit_cycle: cycle,
         relay_reason: reason,
         suited_experiments: suited,
+    }
+}
+
+#[cfg(test)]
+mod stabilisability_tests {
+    use super::*;
+    use crate::analysis::analyze_plant;
+
+    fn facts(expr: &str) -> (Plant, crate::analysis::PlantAnalysis, Stabilisability) {
+        let g = Plant::parse(expr).unwrap();
+        let a = analyze_plant(&g).unwrap();
+        let st = stabilisability(&g, &a);
+        (g, a, st)
+    }
+
+    /// The root of an increasing `f` on `[a, b]` by bisection.
+    fn bisect(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
+        for _ in 0..200 {
+            let m = 0.5 * (a + b);
+            if f(m) < 0.0 {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        0.5 * (a + b)
+    }
+
+    fn close(p: Option<BoundaryPoint>, w: f64, k: f64) -> bool {
+        p.is_some_and(|p| {
+            (p.frequency - w).abs() < 1e-7 * (1.0 + w) && (p.gain - k).abs() < 1e-7 * k
+        })
+    }
+
+    /// Stable, unstable and integrating FOPDT-type plants against their closed forms: the
+    /// ultimate point of e^{-0.5 s}/(s + 1) (0.5 w + atan w = pi, K = sqrt(1 + w^2)), the
+    /// interval (1, sqrt(1 + w^2)) of e^{-theta s}/(s - 1) (atan w = theta w), pi/(2 theta) and
+    /// K = w for e^{-theta s}/s, and the relay cycles of METHODS 3.5 (4 theta and h theta for
+    /// the integrator); the experiments METHODS 10.2-10.4 and 11.3 suggest for each.
+    #[test]
+    fn facts_of_first_order_plants() {
+        let pi = std::f64::consts::PI;
+        let (_, _, st) = facts("exp(-0.5*s)/(s+1)");
+        let w = bisect(|w| 0.5 * w + w.atan() - pi, 0.1, 10.0);
+        assert!(close(st.maximum_point, w, (1.0 + w * w).sqrt()), "{st:?}");
+        assert_eq!(st.minimum_point, None);
+        assert!(st.relay_stabilisable);
+        let p = 2.0 * (2.0 * 0.5f64.exp() - 1.0).ln();
+        assert!((st.relay_limit_cycle.unwrap().period - p).abs() < 1e-9);
+        assert_eq!(st.relay_reason, None);
+        assert_eq!(st.suited_experiments, vec!["biased relay".to_string()]);
+        // unstable: k_min = 1 at w = 0; theta 0.4 gives k_max 3.3 > 2 (the square element's
+        // static point is stable), theta 0.65 gives 1.8 < 2 (it oscillates); both below ln 2
+        for (th, settles) in [(0.4, true), (0.65, false)] {
+            let (_, _, st) = facts(&format!("exp(-{th}*s)/(s-1)"));
+            let w = bisect(|w| th * w - w.atan(), 0.5, 10.0);
+            let k_max = (1.0 + w * w).sqrt();
+            assert!(close(st.maximum_point, w, k_max), "{th}: {st:?}");
+            assert!(close(st.minimum_point, 0.0, 1.0), "{th}: {st:?}");
+            assert_eq!(2.0 < k_max, settles);
+            let p = 2.0 * th - 2.0 * (2.0 - th.exp()).ln();
+            assert!(
+                (st.relay_limit_cycle.unwrap().period - p).abs() < 1e-9,
+                "{th}"
+            );
+            assert!(st.relay_stabilisable);
+            let square = if settles {
+                "square element (settles to a static point: gives G(0))"
+            } else {
+                "square element (oscillates around its static point: 2 k_min >= k_max)"
+            };
+            assert_eq!(
+                st.suited_experiments,
+                vec!["biased relay".to_string(), square.into()]
+            );
+        }
+        // K = 2, theta 0.5: k_min = 1/2, k_max = sqrt(1 + w^2)/2 = 1.27 > 2 k_min = 1 (settles)
+        let (_, _, st) = facts("2*exp(-0.5*s)/(s-1)");
+        let w = bisect(|w| 0.5 * w - w.atan(), 0.5, 10.0);
+        let k_max = (1.0 + w * w).sqrt() / 2.0;
+        assert!(close(st.maximum_point, w, k_max), "{st:?}");
+        assert!(close(st.minimum_point, 0.0, 0.5), "{st:?}");
+        assert!(k_max < 1.5);
+        assert_eq!(
+            st.suited_experiments[1],
+            "square element (settles to a static point: gives G(0))"
+        );
+        // theta 0.8 in (ln 2, 1): P-stabilisable (k_max 1.39), no relay cycle: the inner loop
+        let (_, a, st) = facts("exp(-0.8*s)/(s-1)");
+        let w = bisect(|w| 0.8 * w - w.atan(), 0.5, 10.0);
+        let k_max = (1.0 + w * w).sqrt();
+        assert!(close(st.maximum_point, w, k_max), "{st:?}");
+        assert_eq!(a.stabilising_gain_interval.map(|v| v[0]), Some(1.0));
+        assert!(!st.relay_stabilisable && st.relay_limit_cycle.is_none());
+        let why = st.relay_reason.clone().unwrap();
+        assert!(why.starts_with("no symmetric periodic solution"), "{why}");
+        assert_eq!(
+            st.suited_experiments,
+            vec![
+                format!("biased relay around a P-stabilised inner loop (--inner-gain K, K in (1.0000, {k_max:.4}))"),
+                "square element (oscillates around its static point: 2 k_min >= k_max)".into()
+            ]
+        );
+        // theta 1.5 > tau: no proportional gain stabilises it, so no relay either
+        let (_, _, st) = facts("exp(-1.5*s)/(s-1)");
+        assert_eq!((st.minimum_point, st.maximum_point), (None, None));
+        assert!(!st.relay_stabilisable && st.relay_limit_cycle.is_none());
+        assert!(st
+            .relay_reason
+            .unwrap()
+            .starts_with("not stabilisable by a proportional gain"));
+        assert!(st.suited_experiments.is_empty());
+        // the integrator: a triangle wave, T = 2 theta, amplitude h theta; k_max = w180 = pi/(2 theta)
+        let (_, _, st) = facts("exp(-0.5*s)/s");
+        assert!(close(st.maximum_point, pi, pi), "{st:?}");
+        let c = st.relay_limit_cycle.unwrap();
+        assert!(
+            (c.period - 2.0).abs() < 1e-9 && (c.amplitude - 0.5).abs() < 1e-9,
+            "{c:?}"
+        );
+        assert!(st.relay_stabilisable);
+        assert_eq!(st.suited_experiments, vec!["biased relay".to_string()]);
+    }
+
+    /// Without a delay: a relative degree one loop slides (bounded when every large gain
+    /// stabilises: 1/(s + 1), 1/(s - 1)); a stable plant of relative degree two has no cycle
+    /// but stays bounded; a type-I plant whose P interval is unbounded has the square element's
+    /// static point stable (2 k_min < inf).
+    #[test]
+    fn facts_without_delay() {
+        let (_, _, st) = facts("1/(s+1)");
+        assert!(st.relay_stabilisable && st.relay_limit_cycle.is_none());
+        assert_eq!((st.minimum_point, st.maximum_point), (None, None));
+        let why = st.relay_reason.unwrap();
+        assert!(why.starts_with("no symmetric periodic solution"), "{why}");
+        assert!(
+            why.ends_with("bounded because every large gain stabilises"),
+            "{why}"
+        );
+        assert_eq!(st.suited_experiments, vec!["biased relay".to_string()]);
+        let (_, _, st) = facts("1/(s-1)");
+        assert!(st.relay_stabilisable && st.relay_limit_cycle.is_none());
+        assert!(close(st.minimum_point, 0.0, 1.0), "{st:?}");
+        assert_eq!(st.maximum_point, None);
+        assert!(st
+            .relay_reason
+            .unwrap()
+            .contains("slides on the switching surface"));
+        assert_eq!(
+            st.suited_experiments,
+            vec![
+                "biased relay".to_string(),
+                "square element (settles to a static point: gives G(0))".into()
+            ]
+        );
+        let (_, _, st) = facts("1/((s+1)*(s+2))");
+        assert!(st.relay_limit_cycle.is_none(), "{st:?}");
+        assert!(st.relay_stabilisable);
+        let why = st.relay_reason.unwrap();
+        assert!(
+            why.ends_with("; the plant is stable, so the relay loop stays bounded"),
+            "{why}"
+        );
+    }
+
+    /// The branches by hand, on edited analyses of exp(-0.4 s)/(s - 1) (cycle) and
+    /// exp(-0.8 s)/(s - 1) (none): types II and III (relay at the maximum point, the square
+    /// element at the minimum point), a RHP pole without a type (nothing), a minimum point at
+    /// w > 0 (the square element oscillates), and the boundary points matched to the interval's
+    /// ends within 1e-9.
+    #[test]
+    fn facts_by_type_and_boundary_points() {
+        use crate::model::UnstableType;
+        let (g, mut a, _) = facts("exp(-0.4*s)/(s-1)");
+        a.unstable_type = Some(UnstableType::II);
+        let st = stabilisability(&g, &a);
+        assert_eq!(
+            st.suited_experiments,
+            vec![
+                "relay (maximum point)".to_string(),
+                "square element (minimum point)".into()
+            ]
+        );
+        a.unstable_type = None;
+        assert!(stabilisability(&g, &a).suited_experiments.is_empty());
+        let (g8, mut a8, _) = facts("exp(-0.8*s)/(s-1)");
+        let [lo, hi] = a8.stabilising_gain_interval.unwrap();
+        a8.unstable_type = Some(UnstableType::III);
+        let st = stabilisability(&g8, &a8);
+        assert_eq!(
+            st.suited_experiments,
+            vec![
+                format!("relay around a P-stabilised inner loop (--inner-gain K, K in ({lo:.4}, {hi:.4}))"),
+                "square element (minimum point)".into()
+            ]
+        );
+        // the type-II plant that no gain stabilises: nothing suits it
+        a8.stabilisable_by_proportional = false;
+        a8.stabilising_gain_interval = None;
+        let st = stabilisability(&g8, &a8);
+        assert!(st.suited_experiments.is_empty() && !st.relay_stabilisable);
+        // crossings (0.5, 2) and (3, 5), interval [2, 5]: the minimum point at w = 0.5
+        let (g, mut a, _) = facts("exp(-0.4*s)/(s-1)");
+        a.phase_crossings = vec![
+            crate::analysis::PhaseCrossing {
+                frequency: 0.5,
+                critical_gain: 2.0,
+            },
+            crate::analysis::PhaseCrossing {
+                frequency: 3.0,
+                critical_gain: 5.0,
+            },
+        ];
+        a.stabilising_gain_interval = Some([2.0 * (1.0 + 5e-10), 5.0 * (1.0 - 5e-10)]);
+        let st = stabilisability(&g, &a);
+        assert_eq!(
+            (st.minimum_point, st.maximum_point),
+            (
+                Some(BoundaryPoint {
+                    frequency: 0.5,
+                    gain: 2.0
+                }),
+                Some(BoundaryPoint {
+                    frequency: 3.0,
+                    gain: 5.0
+                })
+            )
+        );
+        assert_eq!(
+            st.suited_experiments[1],
+            "square element (oscillates around its static point: 2 k_min >= k_max)"
+        );
+        a.stabilising_gain_interval = Some([2.0 * (1.0 + 2e-9), 5.0 * (1.0 - 2e-9)]);
+        let st = stabilisability(&g, &a);
+        assert_eq!((st.minimum_point, st.maximum_point), (None, None));
+        assert_eq!(st.suited_experiments, vec!["biased relay".to_string()]);
+        // no lower end (k_min = 0): no minimum point even with a crossing of gain 0 listed
+        a.phase_crossings[0].critical_gain = 0.0;
+        a.stabilising_gain_interval = Some([0.0, 5.0]);
+        assert_eq!(stabilisability(&g, &a).minimum_point, None);
     }
 }
