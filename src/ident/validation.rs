@@ -1095,4 +1095,50 @@ mod tests {
         };
         assert!(thin.contains(0, along(0.5)) && !thin.contains(0, along(1.5)));
     }
+
+    /// A fixed order above the data's: a noise-free record of a first-order plant fitted at
+    /// order 2 (with and without a zero) is lowered to order 1, which fits to the floor; the
+    /// refits are at each lower order with the numerator cut to it.
+    #[test]
+    fn an_unsupported_order_is_lowered_to_the_plants() {
+        use crate::sim::relay::{relay_experiment, Relay, RelayExperiment};
+        let g = crate::model::Plant::parse("exp(-0.5s)/(2s+1)").unwrap();
+        let e = RelayExperiment {
+            relay: Relay {
+                high: 1.2,
+                low: -0.8,
+                hysteresis: 0.0,
+            },
+            integrator: false,
+            duration: 40.0,
+            dt: 0.01,
+            noise_std: 0.0,
+            seed: 1,
+            load: None,
+            sampled: false,
+        };
+        let r = relay_experiment(&g, &e).unwrap();
+        let x = Experiment::from_columns(r.t, r.u, r.y).unwrap();
+        let o = IdentOptions::default();
+        for numerator in [None, Some(1)] {
+            let s = IdentSettings {
+                order: Some(2),
+                delay: None,
+                q: 0,
+                trim: false,
+                integrator: false,
+                bias_compensation: true,
+                numerator,
+            };
+            let first = super::super::identify_with(&x, &s, &o).unwrap();
+            assert_eq!(first.fit.n, 2);
+            let (used, red) = supported_order(&x, &s, &o, first);
+            let red = red.unwrap_or_else(|| panic!("{numerator:?}: not lowered"));
+            assert_eq!((red.requested, red.used), (2, 1), "{numerator:?}");
+            assert_eq!((used.fit.n, used.fit.m), (1, 0), "{numerator:?}");
+            // the first-order model itself: 0.5 e^(-0.5 s)/(s + 0.5)
+            assert!((used.fit.a[0] - 0.5).abs() < 1e-4 && (used.fit.b[0] - 0.5).abs() < 1e-4);
+            assert!((used.fit.theta - 0.5).abs() < 1e-4, "{:?}", used.fit);
+        }
+    }
 }
