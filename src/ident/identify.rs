@@ -450,7 +450,7 @@ pub fn identify_joint_with(
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::sim::relay::{relay_experiment, Relay, RelayExperiment};
 
@@ -461,7 +461,7 @@ mod tests {
     };
 
     /// A noise-free relay record of `g` (relay + integrator with `integrator`), dt 0.01.
-    fn rec(g: &str, integrator: bool, duration: f64) -> Experiment {
+    pub(in crate::ident) fn rec(g: &str, integrator: bool, duration: f64) -> Experiment {
         let p = Plant::parse(g).unwrap();
         let e = RelayExperiment {
             relay: BIASED,
@@ -477,7 +477,10 @@ mod tests {
         Experiment::from_columns(r.t, r.u, r.y).unwrap()
     }
 
-    fn settings(order: Option<usize>, numerator: Option<usize>) -> IdentSettings {
+    pub(in crate::ident) fn settings(
+        order: Option<usize>,
+        numerator: Option<usize>,
+    ) -> IdentSettings {
         IdentSettings {
             order,
             delay: None,

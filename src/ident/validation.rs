@@ -1101,35 +1101,11 @@ mod tests {
     /// refits are at each lower order with the numerator cut to it.
     #[test]
     fn an_unsupported_order_is_lowered_to_the_plants() {
-        use crate::sim::relay::{relay_experiment, Relay, RelayExperiment};
-        let g = crate::model::Plant::parse("exp(-0.5s)/(2s+1)").unwrap();
-        let e = RelayExperiment {
-            relay: Relay {
-                high: 1.2,
-                low: -0.8,
-                hysteresis: 0.0,
-            },
-            integrator: false,
-            duration: 40.0,
-            dt: 0.01,
-            noise_std: 0.0,
-            seed: 1,
-            load: None,
-            sampled: false,
-        };
-        let r = relay_experiment(&g, &e).unwrap();
-        let x = Experiment::from_columns(r.t, r.u, r.y).unwrap();
+        use super::super::identify::tests::{rec, settings};
+        let x = rec("exp(-0.5s)/(2s+1)", false, 40.0);
         let o = IdentOptions::default();
         for numerator in [None, Some(1)] {
-            let s = IdentSettings {
-                order: Some(2),
-                delay: None,
-                q: 0,
-                trim: false,
-                integrator: false,
-                bias_compensation: true,
-                numerator,
-            };
+            let s = settings(Some(2), numerator);
             let first = super::super::identify_with(&x, &s, &o).unwrap();
             assert_eq!(first.fit.n, 2);
             let (used, red) = supported_order(&x, &s, &o, first);
