@@ -1117,4 +1117,468 @@ mod tests {
             assert!((used.fit.theta - 0.5).abs() < 1e-4, "{:?}", used.fit);
         }
     }
+
+    /// `y` of `k e^(-theta s)/(tau s + 1) + d` from rest under the piecewise-constant input of
+    /// `switches` (`u = 0` before the first), in closed form: each jump `du` at `s_j` adds
+    /// `du (d + k (1 - e^(-(t - s_j - theta)/tau)))` from `t = s_j + theta` on (at it included).
+    fn lag_response(k: f64, tau: f64, d: f64, theta: f64, switches: &[(f64, f64)], t: f64) -> f64 {
+        let mut prev = 0.0;
+        let mut y = 0.0;
+        for &(s, u) in switches {
+            let (du, age) = (u - prev, t - s - theta);
+            if age >= 0.0 {
+                y += du * (d + k * (1.0 - (-age / tau).exp()));
+            }
+            prev = u;
+        }
+        y
+    }
+
+    /// simulate_input against the closed form: switches between the samples, one whose delayed
+    /// instant is a sample exactly (dt, theta and the switch binary fractions), two in one
+    /// sample interval, one before the record starts, a biproper model (its direct term sees
+    /// the new level at the delayed switch instant itself), and a nonzero initial state.
+    #[test]
+    fn simulate_input_is_the_exact_response_to_the_switches() {
+        let sw = [
+            (-0.3, 0.7),
+            (0.23, 1.0),
+            (1.5, -0.5),
+            (2.01, 0.4),
+            (2.07, 1.3),
+            (4.6, 0.2),
+        ];
+        let t: Vec<f64> = (0..64).map(|k| 0.5 + 0.125 * k as f64).collect();
+        for (model, k, tau, d) in [
+            ("2 exp(-0.5s)/(3s+1)", 2.0, 3.0, 0.0),
+            // (s + 2)/(s + 1) = 1 + 1/(s + 1)
+            ("(s+2) exp(-0.5s)/(s+1)", 1.0, 1.0, 1.0),
+        ] {
+            let g = Plant::parse(model).unwrap();
+            let n = StateSpace::from_tf(&g.tf).unwrap().order();
+            // from rest at t = 0.5 with the first switch's level already held for 0.3 s: start
+            // from the state that level leaves there (the first-order lag, x = y - d u)
+            let y0 = lag_response(k, tau, d, 0.5, &sw[..1], 0.5) - d * 0.7;
+            let ss = StateSpace::from_tf(&g.tf).unwrap();
+            let x0: Vec<f64> = (0..n).map(|_| y0 / ss.c[0]).collect();
+            let y = simulate_input(&g, &sw, &t, &x0);
+            assert_eq!(y.len(), t.len());
+            for (i, (&ti, &yi)) in t.iter().zip(&y).enumerate() {
+                let want = lag_response(k, tau, d, 0.5, &sw, ti);
+                assert!(
+                    (yi - want).abs() < 1e-12,
+                    "{model} t[{i}] = {ti}: {yi} vs {want}"
+                );
+            }
+        }
+        // a free response: no switches, x0 = 1 of a lag with its pole at -1/3
+        let g = Plant::parse("2/(3s+1)").unwrap();
+        let c = StateSpace::from_tf(&g.tf).unwrap().c[0];
+        let y = simulate_input(&g, &[], &t, &[1.0]);
+        for (&ti, &yi) in t.iter().zip(&y) {
+            assert!((yi - c * (-(ti - 0.5) / 3.0).exp()).abs() < 1e-13);
+        }
+    }
+
+    /// A model whose response overflows is NaN from there on, the length kept; a fast unstable
+    /// pole over a long record.
+    #[test]
+    fn simulate_input_stops_at_an_overflow() {
+        let g = Plant::parse("1/(s-50)").unwrap();
+        let t: Vec<f64> = (0..400).map(|k| 0.1 * k as f64).collect();
+        let y = simulate_input(&g, &[(0.0, 1.0)], &t, &[0.0]);
+        assert_eq!(y.len(), 400);
+        // (e^(50 t) - 1)/50 passes f64::MAX near t = 14.1
+        assert!(y[..140].iter().all(|v| v.is_finite()));
+        assert!(y[150..].iter().all(|v| v.is_nan()));
+        let want = ((50.0f64 * 2.0).exp() - 1.0) / 50.0;
+        assert!((y[20] - want).abs() < 1e-9 * want, "{} vs {want}", y[20]);
+    }
+
+    #[test]
+    fn nrms_by_hand() {
+        // mean 2.5, squared error 1, variance sum 5
+        let r = nrms(&[1.0, 2.0, 3.0, 4.0], &[1.0, 2.0, 3.0, 5.0]);
+        assert!((r - 0.2f64.sqrt()).abs() < 1e-15);
+        assert_eq!(nrms(&[2.0, 2.0], &[2.0, 2.0]), 0.0);
+        // a constant record against a model off by 1: the floor of the denominator
+        assert!(nrms(&[2.0, 2.0], &[3.0, 3.0]) > 1e100);
+    }
+
+    /// The first-order unstable model 1/(s - 0.5): in each segment `[a, b)` the output is the
+    /// forced response from zero state at `t_a` plus `e^(0.5 (t - t_a))` times the least-squares
+    /// multiple `sum f e / sum f^2` of the free response (closed forms); the segments are
+    /// `round(P/dt)` samples long, at least `2 n + 2`.
+    #[test]
+    fn segments_refit_the_initial_state_in_closed_form() {
+        let g = Plant::parse("exp(-0.3s)/(s-0.5)").unwrap();
+        let sw = vec![(0.0, 1.0), (0.71, -1.0), (1.93, 1.0), (2.8, -1.0)];
+        let t: Vec<f64> = (0..90).map(|k| 0.05 * k as f64).collect();
+        let y: Vec<f64> = t.iter().map(|t| (1.3 * t).sin() + 0.2 * t).collect();
+        let x = Experiment {
+            t: t.clone(),
+            u: vec![0.0; 90],
+            y: y.clone(),
+            switches: sw.clone(),
+            dt: 0.05,
+            hysteresis: None,
+            square: None,
+        };
+        // the forced response of 1/(s - a) from zero at t0 under the delayed switches
+        let forced = |t0: f64, ti: f64| -> f64 {
+            let lvl = |s: f64| {
+                sw.iter()
+                    .filter(|p| p.0 + 0.3 <= s)
+                    .last()
+                    .map_or(0.0, |p| p.1)
+            };
+            // breakpoints of the delayed input inside (t0, ti)
+            let mut pts = vec![t0];
+            pts.extend(sw.iter().map(|p| p.0 + 0.3).filter(|&c| c > t0 && c < ti));
+            pts.push(ti);
+            pts.windows(2)
+                .map(|w| lvl(w[0]) * ((0.5 * (ti - w[0])).exp() - (0.5 * (ti - w[1])).exp()) / 0.5)
+                .sum()
+        };
+        for (period, len) in [(1.23, 25), (0.02, 4)] {
+            let out = segment_response(&x, &g, period, 0);
+            let mut a = 0;
+            while a + 1 < t.len() {
+                let b = (a + len).min(t.len());
+                let f: Vec<f64> = (a..b).map(|k| (0.5 * (t[k] - t[a])).exp()).collect();
+                let e: Vec<f64> = (a..b).map(|k| y[k] - forced(t[a], t[k])).collect();
+                let dd = f.iter().zip(&e).map(|(f, e)| f * e).sum::<f64>()
+                    / f.iter().map(|f| f * f).sum::<f64>();
+                for k in a..b {
+                    let want = forced(t[a], t[k]) + dd * f[k - a];
+                    assert!(
+                        (out[k] - want).abs() < 1e-9,
+                        "P {period}, t[{k}]: {} vs {want}",
+                        out[k]
+                    );
+                }
+                a = b;
+            }
+        }
+        // an overflowing segment is left undefined: e^(50 t) over a 20 s period
+        let fast = Plant::parse("1/(s-50)").unwrap();
+        let long = Experiment {
+            t: (0..400).map(|k| 0.1 * k as f64).collect(),
+            u: vec![0.0; 400],
+            y: vec![0.0; 400],
+            switches: vec![(0.0, 1.0)],
+            dt: 0.1,
+            hysteresis: None,
+            square: None,
+        };
+        assert!(segment_response(&long, &fast, 20.0, 0)
+            .iter()
+            .all(|v| v.is_nan()));
+        // from a later sample: the samples before it stay undefined
+        let later = segment_response(&x, &g, 1.23, 30);
+        assert!(
+            later[..30].iter().all(|v| v.is_nan()) && later[30..].iter().all(|v| v.is_finite())
+        );
+    }
+
+    /// A relay record's skeleton: the levels `+-1` switching every second over `duration`
+    /// (what predicted_cycle reads: the levels, hysteresis, dt and span).
+    fn skeleton(duration: f64, dt: f64, hysteresis: Option<f64>) -> Experiment {
+        let n = (duration / dt).round() as usize + 1;
+        Experiment {
+            t: (0..n).map(|k| k as f64 * dt).collect(),
+            u: vec![0.0; n],
+            y: vec![0.0; n],
+            switches: vec![(0.0, 1.0), (1.0, -1.0), (2.0, 1.0)],
+            dt,
+            hysteresis,
+            square: None,
+        }
+    }
+
+    /// The model's cycle under the record's relay against closed forms (METHODS 3.5): a
+    /// symmetric relay +-h on `K e^(-theta s)/(tau s + 1)` gives `a = K h (1 - e^(-theta/tau))`,
+    /// `P = 2 tau ln(2 e^(theta/tau) - 1)`; with an integrator in front of `K e^(-theta s)` a
+    /// triangle of `a = K h theta`, `P = 4 theta`; around a P inner loop of gain k, the delay-free
+    /// `K/(tau s + 1)` is `T = K'/(tau' s + 1)` (`K' = kK/(1 + kK)`, `tau' = tau/(1 + kK)`) and
+    /// hysteresis eps holds y between `+-eps`: `a = eps`, `P = 2 tau' ln((K'h + eps)/(K'h - eps))`.
+    #[test]
+    fn predicted_cycles_in_closed_form() {
+        use super::super::identify::tests::settings;
+        let (s, o) = (settings(Some(1), None), IdentOptions::default());
+        let x = skeleton(40.0, 0.001, None);
+        let g = Plant::parse("2 exp(-0.5s)/(3s+1)").unwrap();
+        let c = predicted_cycle(&x, &g, &s, &o).unwrap();
+        let (a, p) = (
+            2.0 * (1.0 - (-0.5f64 / 3.0).exp()),
+            6.0 * (2.0 * (0.5f64 / 3.0).exp() - 1.0).ln(),
+        );
+        assert!((c.amplitude - a).abs() < 1e-3 * a, "{} vs {a}", c.amplitude);
+        assert!((c.period - p).abs() < 1e-6 * p, "{} vs {p}", c.period);
+        let si = IdentSettings {
+            integrator: true,
+            ..s.clone()
+        };
+        let c = predicted_cycle(&x, &Plant::parse("2 exp(-0.5s)").unwrap(), &si, &o).unwrap();
+        assert!((c.amplitude - 1.0).abs() < 2e-3, "{}", c.amplitude);
+        assert!((c.period - 2.0).abs() < 1e-6, "{}", c.period);
+        let xh = skeleton(20.0, 0.0005, Some(0.1));
+        let oi = IdentOptions {
+            inner_gain: Some(3.0),
+            ..o.clone()
+        };
+        let g = Plant::parse("2 exp(-0.05s)/(3s+1)").unwrap();
+        let c = predicted_cycle(&xh, &g, &s, &oi).unwrap();
+        let (a, p) = euler_inner_cycle(2.0, 3.0, 0.05, 3.0, 0.1);
+        assert!((c.amplitude - a).abs() < 5e-3 * a, "{} vs {a}", c.amplitude);
+        assert!((c.period - p).abs() < 1e-3 * p, "{} vs {p}", c.period);
+        // the record's relay with its hysteresis, without the inner loop: the lag itself
+        let c = predicted_cycle(&xh, &Plant::parse("2/(3s+1)").unwrap(), &s, &o).unwrap();
+        let p = 6.0 * ((2.0 + 0.1) / (2.0 - 0.1f64)).ln();
+        assert!((c.period - p).abs() < 1e-6 * p, "{} vs {p}", c.period);
+        // a model the relay cannot hold: no cycle, and why
+        let e = predicted_cycle(&x, &Plant::parse("exp(-0.5s)/(s-5)").unwrap(), &s, &o);
+        assert!(e.unwrap_err().contains("no limit cycle"));
+        // a held input without its square element's figures
+        let mut held = skeleton(40.0, 0.01, None);
+        held.switches.push((3.0, 0.5));
+        let e = predicted_cycle(&held, &g, &s, &o).unwrap_err();
+        assert!(e.contains("square element"), "{e}");
+    }
+
+    /// A second method for the inner-loop relay test: explicit Euler at h = 1e-5 of
+    /// `tau y' = -y + K u(t - theta)`, `u = k (v - y)`, the relay `v = +-1` with hysteresis eps on
+    /// `e = -y`, over 8 s; the amplitude and period of the last full cycle (error O(h)).
+    fn euler_inner_cycle(kg: f64, tau: f64, theta: f64, k: f64, eps: f64) -> (f64, f64) {
+        let h = 1e-5;
+        let lag = (theta / h).round() as usize;
+        let mut hist = std::collections::VecDeque::from(vec![0.0; lag]);
+        let (mut y, mut v) = (0.0, 1.0);
+        let mut ups = Vec::new();
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut last = 0.0;
+        for i in 0..800_000 {
+            let t = i as f64 * h;
+            if v > 0.0 && y > eps {
+                v = -1.0;
+            } else if v < 0.0 && y < -eps {
+                v = 1.0;
+                ups.push(t);
+                last = 0.5 * (hi - lo);
+                (lo, hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            }
+            hist.push_back(k * (v - y));
+            let u = hist.pop_front().unwrap();
+            y += h * (-y + kg * u) / tau;
+            (lo, hi) = (lo.min(y), hi.max(y));
+        }
+        let n = ups.len();
+        (last, ups[n - 1] - ups[n - 2])
+    }
+
+    /// An identified model of a noise-free biased-relay record of 2 e^(-0.5 s)/(3 s + 1).
+    fn identified(duration: f64) -> (Experiment, Identified) {
+        use super::super::identify::tests::{rec, settings};
+        let x = rec("2 exp(-0.5s)/(3s+1)", false, duration);
+        let r = super::super::identify_with(&x, &settings(Some(1), None), &IdentOptions::default())
+            .unwrap();
+        (x, r)
+    }
+
+    /// The cycle check: relative errors and the 2 % bound on each, either sign.
+    #[test]
+    fn the_cycle_check_by_hand() {
+        let (_, r) = identified(40.0);
+        let (ma, mp) = (r.relay.amplitude, r.relay.period);
+        let at = |fa: f64, fp: f64| {
+            let mut c = r.relay.clone();
+            c.amplitude = fa * ma;
+            c.period = fp * mp;
+            check_cycle(&r, &c)
+        };
+        let k = at(1.019, 0.981);
+        assert_eq!((k.measured_amplitude, k.measured_period), (ma, mp));
+        assert_eq!(
+            (k.predicted_amplitude, k.predicted_period),
+            (1.019 * ma, 0.981 * mp)
+        );
+        assert!(
+            (k.amplitude_error - 0.019).abs() < 1e-12 && (k.period_error + 0.019).abs() < 1e-12
+        );
+        assert!(k.ok);
+        for (fa, fp) in [(1.021, 1.0), (0.979, 1.0), (1.0, 1.021), (1.0, 0.979)] {
+            assert!(!at(fa, fp).ok, "{fa} {fp}");
+        }
+    }
+
+    /// What the experiment supports, for the four kinds of record.
+    #[test]
+    fn support_by_kind_of_record() {
+        use super::super::identify::tests::settings;
+        let (_, mut r) = identified(40.0);
+        let s = settings(Some(1), None);
+        let w = 2.0 * std::f64::consts::PI / r.relay.period;
+        let o = IdentOptions::default();
+        let biased = support(&r, &s, &o);
+        assert!(biased.dc && biased.low == 0.0 && biased.high == w && biased.w90.is_none());
+        assert_eq!(biased.relay_frequency, w);
+        assert!(biased.note.starts_with("DC"), "{}", biased.note);
+        let oi = IdentOptions {
+            inner_gain: Some(1.0),
+            ..o.clone()
+        };
+        let inner = support(&r, &s, &oi);
+        assert!(!inner.dc && inner.low == w && inner.high == w);
+        assert!(inner.note.contains("inner loop"), "{}", inner.note);
+        let si = IdentSettings {
+            integrator: true,
+            ..s.clone()
+        };
+        let int = support(&r, &si, &o);
+        assert!(!int.dc && int.low == w && int.w90 == Some(w));
+        assert!(int.note.contains("w90"), "{}", int.note);
+        r.relay.static_gain = None;
+        let sym = support(&r, &s, &o);
+        assert!(!sym.dc && sym.low == w && sym.w90.is_none());
+        assert!(sym.note.contains("symmetric"), "{}", sym.note);
+    }
+
+    /// The band a record resolves: up to 100 x the relay frequency or pi/dt, whichever is lower.
+    #[test]
+    fn band_check_at_both_limits() {
+        let x = skeleton(10.0, 0.01, None);
+        let tau = std::f64::consts::TAU;
+        let pole = |p: f64| Plant::parse(&format!("1/(s+{p})")).unwrap();
+        // relay frequency 1 rad/s: the limit is 100 rad/s
+        assert!(band_check(&pole(90.0), &x, tau).is_none());
+        let why = band_check(&pole(150.0), &x, tau).unwrap();
+        assert!(
+            why.contains("-150.0000") && why.contains("100.0000"),
+            "{why}"
+        );
+        // relay frequency 4 pi: 100 x it is above pi/dt = 314.16
+        assert!(band_check(&pole(300.0), &x, 0.5).is_none());
+        let why = band_check(&pole(320.0), &x, 0.5).unwrap();
+        assert!(why.contains("314.1593"), "{why}");
+        // dt from the span: 10 s over 1000 steps, whatever the field says
+        let odd = Experiment {
+            dt: 1.0,
+            ..x.clone()
+        };
+        assert!(band_check(&pole(300.0), &odd, 0.5).is_none());
+        let one = Experiment { t: vec![0.0], ..x };
+        assert!(band_check(&pole(1e6), &one, 0.5).is_none());
+    }
+
+    /// The type check: a relay record's negative DC ratio allows type I only; a held input
+    /// (the square element oscillating) types II and III; a positive ratio says nothing.
+    #[test]
+    fn type_check_by_model_type() {
+        let (x, mut r) = identified(40.0);
+        let ty = |r: &Identified, x: &Experiment| type_check(x, r).map(|t| (t.ok, t.model_type));
+        assert_eq!(ty(&r, &x), None, "a positive DC ratio");
+        r.relay.static_gain = Some(-0.7);
+        let cases = [
+            ("exp(-0.5s)/(s-1)", "I"),
+            ("exp(-0.5s)/((s-1)(s-2))", "II"),
+            ("exp(-0.5s)/(s^2-s+1)", "III"),
+            ("exp(-0.5s)/(s+1)", "stable"),
+            ("exp(-0.5s)/s", "integrating"),
+            ("1/((s-1)(s-2)(s-3))", "unstable"),
+        ];
+        for (g, t) in cases {
+            r.plant = Plant::parse(g).unwrap();
+            assert_eq!(ty(&r, &x), Some((t == "I", t.to_string())), "{g}");
+            let t2 = type_check(&x, &r).unwrap();
+            assert!(t2.evidence.contains("-0.7000"), "{}", t2.evidence);
+        }
+        let mut held = x.clone();
+        held.switches.push((3.0, 0.5));
+        for (g, t) in cases {
+            r.plant = Plant::parse(g).unwrap();
+            assert_eq!(
+                ty(&r, &held),
+                Some((t == "II" || t == "III", t.to_string())),
+                "{g}"
+            );
+        }
+        r.relay.static_gain = None;
+        r.plant = Plant::parse("exp(-0.5s)/(s+1)").unwrap();
+        assert_eq!(ty(&r, &x), None);
+    }
+
+    /// The residual of the true model is at the floor on the data used and on the held-out last
+    /// quarter (the refit recovers it); a model of gain 1.1 K from rest is off by exactly 0.1 y,
+    /// `0.1 |y| / |y - mean y|`; a record shorter than eight periods has no held-out part.
+    #[test]
+    fn residuals_of_true_and_scaled_models() {
+        use super::super::identify::tests::settings;
+        let (s, o) = (settings(Some(1), None), IdentOptions::default());
+        let (x, mut r) = identified(60.0);
+        let p = r.relay.period;
+        let span = x.t[x.t.len() - 1] - x.t[0];
+        assert!(span >= 8.0 * p, "{span} {p}");
+        let res = residual(&x, &r, &s, &o);
+        assert!(res.data_used < 1e-5, "{res:?}");
+        assert!(res.held_out.unwrap() < 1e-5, "{res:?}");
+        let cut_t = span - (0.25 * span).max(2.0 * p);
+        let from = res.held_out_from.unwrap();
+        assert!(
+            from >= cut_t && from < cut_t + x.dt + 1e-12,
+            "{from} {cut_t}"
+        );
+        assert!(res.method.contains("from rest") && res.note.is_none());
+        r.plant.tf.num = r.plant.tf.num.scale(1.1);
+        let scaled = residual(&x, &r, &s, &o);
+        let mean = x.y.iter().sum::<f64>() / x.y.len() as f64;
+        let want = 0.1 * x.y.iter().map(|y| y * y).sum::<f64>().sqrt()
+            / x.y.iter().map(|y| (y - mean).powi(2)).sum::<f64>().sqrt();
+        assert!(
+            (scaled.data_used - want).abs() < 1e-5 * want,
+            "{} vs {want}",
+            scaled.data_used
+        );
+        // the held-out part is refitted, so the scaled gain does not reach it
+        assert!(scaled.held_out.unwrap() < 1e-5);
+        let (xs, rs) = identified(12.0);
+        assert!(12.0 < 8.0 * rs.relay.period);
+        let short = residual(&xs, &rs, &s, &o);
+        assert!(short.held_out.is_none() && short.held_out_from.is_none());
+        assert!(short.note.unwrap().contains("eight periods"));
+    }
+
+    /// The refit on a record's first part recovers the plant of a noise-free record: a lag
+    /// (a0 fitted), an integrating plant (a0 = 0, dropped) and a relay + integrator record.
+    #[test]
+    fn refits_on_the_first_part_recover_the_plant() {
+        use super::super::identify::tests::{rec, settings};
+        let o = IdentOptions::default();
+        // the integrating record's fit is good to 1e-3 only (the full record's too)
+        for (g, integrator, a0, b0, tol) in [
+            ("2 exp(-0.5s)/(3s+1)", false, 1.0 / 3.0, 2.0 / 3.0, 1e-5),
+            ("0.5 exp(-0.7s)/s", false, 0.0, 0.5, 1e-3),
+            ("2 exp(-0.5s)/(3s+1)", true, 1.0 / 3.0, 2.0 / 3.0, 1e-5),
+        ] {
+            let x = rec(g, integrator, 60.0);
+            let s = IdentSettings {
+                integrator,
+                ..settings(Some(1), None)
+            };
+            let r = super::super::identify_with(&x, &s, &o).unwrap();
+            for cut in [x.t.len() / 2, 3 * x.t.len() / 4] {
+                let m = refit_on(&x, &r, &s, &o, cut).unwrap();
+                let want = Plant::parse(g).unwrap();
+                for w in [0.1, 1.0] {
+                    let (a, b) = (m.freq_response(w), want.freq_response(w));
+                    assert!(
+                        (a - b).norm() < 10.0 * tol * b.norm(),
+                        "{g} {integrator} cut {cut}: {m:?}"
+                    );
+                }
+                let (den, num) = (m.tf.den.coeffs(), m.tf.num.coeffs());
+                let lead = den[den.len() - 1];
+                assert!((den[0] / lead - a0).abs() < tol && (num[0] / lead - b0).abs() < tol);
+            }
+        }
+    }
 }
