@@ -1581,4 +1581,85 @@ mod tests {
             }
         }
     }
+
+    /// The band against the scatter it predicts (a second method: Monte Carlo). 40 seeded noisy
+    /// relay records of e^(-0.4 s)/(s - 1) (sigma_v = 0.03, hysteresis 0.1, the switching lists
+    /// recorded with the tests, as in the calibration test of the integration suite): the sample
+    /// standard deviations of (a0, b0, theta) and of G(0) against the band's mean predictions
+    /// (the relay frequency, and so the band's other points, moves by 5 % with the noise; the
+    /// mapping to G(jw) is checked by `a_band_point_is_the_linearised_covariance_of_g`). With 40 runs a sample deviation is within about 11 % of the true
+    /// one (1/sqrt(2 N)); asserted within a factor 1.45.
+    #[test]
+    fn the_band_predicts_the_scatter_of_the_estimates() {
+        use super::super::identify::tests::settings;
+        let g = Plant::parse("exp(-0.4s)/(s-1)").unwrap();
+        let relay = Relay {
+            high: 1.2,
+            low: -0.8,
+            hysteresis: 0.1,
+        };
+        let (s, o) = (settings(Some(1), None), IdentOptions::default());
+        let (mut est, mut pred) = (Vec::new(), vec![0.0; 4]);
+        let runs = 40;
+        for seed in 1..=runs {
+            let e = RelayExperiment {
+                relay,
+                integrator: false,
+                duration: 25.0,
+                dt: 0.01,
+                sampled: false,
+                noise_std: 0.03,
+                seed,
+                load: None,
+            };
+            let rec = relay_experiment(&g, &e).unwrap();
+            let x = Experiment {
+                t: rec.t,
+                u: rec.u,
+                y: rec.y,
+                switches: rec.switches,
+                dt: 0.01,
+                hysteresis: Some(0.1),
+                square: None,
+            };
+            let r = super::super::identify_with(&x, &s, &o).unwrap();
+            let band = covariance_band(&x, &r, &s, &o).unwrap();
+            let (p0, p1) = (&band.points[0], &band.points[10]);
+            let (g0, g1) = (r.plant.freq_response(p0.w), r.plant.freq_response(p1.w));
+            assert!((g0.re - p0.re).abs() < 1e-12 && (g1.im - p1.im).abs() < 1e-12);
+            assert_eq!((band.level, band.noise_std), (0.95, r.noise_std));
+            est.push([r.fit.a[0], r.fit.b[0], r.fit.theta, g0.re]);
+            for k in 0..3 {
+                pred[k] += band.parameter_std[k] / runs as f64;
+            }
+            pred[3] += p0.cov[0].sqrt() / runs as f64;
+            // the point at DC is real: no imaginary variance
+            assert!(p0.w == 0.0 && p0.cov[2].abs() < 1e-20 && p0.cov[1].abs() < 1e-20);
+            if seed == 1 {
+                let oi = IdentOptions {
+                    inner_gain: Some(1.0),
+                    ..o.clone()
+                };
+                assert!(covariance_band(&x, &r, &s, &oi)
+                    .unwrap_err()
+                    .contains("inner-loop"));
+                let mut trimmed = r.clone();
+                trimmed.fit.rows_used -= 1;
+                assert!(covariance_band(&x, &trimmed, &s, &o)
+                    .unwrap_err()
+                    .contains("trimmed"));
+            }
+        }
+        for k in 0..4 {
+            let m = est.iter().map(|e| e[k]).sum::<f64>() / runs as f64;
+            let sd =
+                (est.iter().map(|e| (e[k] - m).powi(2)).sum::<f64>() / (runs - 1) as f64).sqrt();
+            let ratio = pred[k] / sd;
+            assert!(
+                (1.0 / 1.45..1.45).contains(&ratio),
+                "{k}: {} vs {sd}",
+                pred[k]
+            );
+        }
+    }
 }
