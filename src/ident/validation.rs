@@ -1281,15 +1281,15 @@ mod tests {
         );
     }
 
-    /// A relay record's skeleton: the levels `+-1` switching every second over `duration`
-    /// (what predicted_cycle reads: the levels, hysteresis, dt and span).
+    /// A relay record's skeleton: the levels `+-1` switching every second over `duration` from
+    /// t = 100 s (what predicted_cycle reads: the levels, hysteresis, dt and span).
     fn skeleton(duration: f64, dt: f64, hysteresis: Option<f64>) -> Experiment {
         let n = (duration / dt).round() as usize + 1;
         Experiment {
-            t: (0..n).map(|k| k as f64 * dt).collect(),
+            t: (0..n).map(|k| 100.0 + k as f64 * dt).collect(),
             u: vec![0.0; n],
             y: vec![0.0; n],
-            switches: vec![(0.0, 1.0), (1.0, -1.0), (2.0, 1.0)],
+            switches: vec![(100.0, 1.0), (101.0, -1.0), (102.0, 1.0)],
             dt,
             hysteresis,
             square: None,
@@ -1341,9 +1341,30 @@ mod tests {
         assert!(e.unwrap_err().contains("no limit cycle"));
         // a held input without its square element's figures
         let mut held = skeleton(40.0, 0.01, None);
-        held.switches.push((3.0, 0.5));
+        held.switches.push((103.0, 0.5));
         let e = predicted_cycle(&held, &g, &s, &o).unwrap_err();
         assert!(e.contains("square element"), "{e}");
+        // with them: METHODS 11.4's type III plant under the signed square (kq = 1, umax = 50)
+        // oscillates at w = 1.1551 rad/s (the integration suite's engine test, to 1 %)
+        held.square = Some(super::super::SquareParams {
+            kq: 1.0,
+            bias: 0.0,
+            umax: 50.0,
+            kick: 0.05,
+            kick_time: 0.5,
+        });
+        let g3 = Plant::parse("(2s+1)*exp(-0.2s)/(s^2-0.4s+1)").unwrap();
+        let c = predicted_cycle(&held, &g3, &s, &o).unwrap();
+        let p = std::f64::consts::TAU / 1.1551;
+        assert!((c.period - p).abs() < 0.01 * p, "{} vs {p}", c.period);
+        // a plant the element cannot hold diverges
+        let e = predicted_cycle(
+            &held,
+            &Plant::parse("exp(-s)/((s-5)(s-6))").unwrap(),
+            &s,
+            &o,
+        );
+        assert!(e.unwrap_err().contains("diverges"));
     }
 
     /// A second method for the inner-loop relay test: explicit Euler at h = 1e-5 of
@@ -1493,7 +1514,7 @@ mod tests {
             assert!(t2.evidence.contains("-0.7000"), "{}", t2.evidence);
         }
         let mut held = x.clone();
-        held.switches.push((3.0, 0.5));
+        held.switches.push((30.0, 0.5));
         for (g, t) in cases {
             r.plant = Plant::parse(g).unwrap();
             assert_eq!(
