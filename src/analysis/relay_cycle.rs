@@ -315,6 +315,12 @@ mod tests {
             assert!((c.period - p).abs() < 1e-9 * p, "{th}: {c:?} against {p}");
             assert!((c.amplitude + (-th).exp_m1()).abs() < 1e-9, "{th}: {c:?}");
         }
+        // a lag 1000 times faster than the delay: T = theta + tau ln(2 - e^(-theta/tau)) lies
+        // 6.9e-4 theta above it, so the scan must start within 1e-3 tau of theta
+        let c = cycle("exp(-1*s)/(0.001*s+1)").unwrap();
+        let p = 2.0 + 0.002 * (2.0 - (-1000.0f64).exp()).ln();
+        assert!((c.period - p).abs() < 1e-9 * p, "{c:?} against {p}");
+        assert!((c.amplitude - 1.0).abs() < 1e-9, "{c:?}");
     }
 
     /// The symmetric orbit of `(d + sum_i r_i/(s + p_i)) e^{-theta s}` (real distinct poles)
