@@ -1683,4 +1683,101 @@ mod tests {
             );
         }
     }
+
+    /// The prediction replays the record's own experiment: for the true model, a record that
+    /// starts at t = 100 s gives the measured figures again, to rounding (the same duration
+    /// and sampling; a cycle still settling, so a longer replay would differ). A biased relay
+    /// on a lightly damped plant, and METHODS 11.4's type III plant under the square element.
+    #[test]
+    fn the_prediction_replays_the_records_experiment() {
+        use super::super::identify::tests::settings;
+        use crate::sim::experiment::{
+            process_experiment, Element, ExperimentOutcome, OperatingPoint, ProcessExperiment,
+        };
+        let (s, o) = (settings(Some(1), None), IdentOptions::default());
+        let shift = |v: Vec<f64>| v.into_iter().map(|t| t + 100.0).collect::<Vec<f64>>();
+        let g = Plant::parse("exp(-0.3s)/(s^2+0.4s+1)").unwrap();
+        let e = RelayExperiment {
+            relay: Relay {
+                high: 1.2,
+                low: -0.8,
+                hysteresis: 0.05,
+            },
+            integrator: false,
+            duration: 30.0,
+            dt: 0.01,
+            sampled: false,
+            noise_std: 0.0,
+            seed: 1,
+            load: None,
+        };
+        let rec = relay_experiment(&g, &e).unwrap();
+        let x = Experiment {
+            t: shift(rec.t),
+            u: rec.u,
+            y: rec.y,
+            switches: rec.switches.iter().map(|&(t, u)| (t + 100.0, u)).collect(),
+            dt: 0.01,
+            hysteresis: Some(0.05),
+            square: None,
+        };
+        let (m, p) = (
+            relay_figures(&x).unwrap(),
+            predicted_cycle(&x, &g, &s, &o).unwrap(),
+        );
+        assert!(
+            (m.period - p.period).abs() < 1e-9 * m.period,
+            "{m:?}\n{p:?}"
+        );
+        assert!(
+            (m.amplitude - p.amplitude).abs() < 1e-9 * m.amplitude,
+            "{m:?}\n{p:?}"
+        );
+        let g3 = Plant::parse("(2s+1)*exp(-0.2s)/(s^2-0.4s+1)").unwrap();
+        let q = super::super::SquareParams {
+            kq: 1.0,
+            bias: 0.0,
+            umax: 50.0,
+            kick: 0.05,
+            kick_time: 0.5,
+        };
+        let lp = crate::process::LinearProcess::new(&g3).unwrap();
+        let op = OperatingPoint {
+            x: vec![0.0; 2],
+            u: 0.0,
+            y: 0.0,
+        };
+        let pe = ProcessExperiment {
+            element: Element::Square {
+                kq: q.kq,
+                bias: q.bias,
+                umax: q.umax,
+                kick: q.kick,
+                kick_time: q.kick_time,
+            },
+            duration: 40.0,
+            dt: 0.01,
+            step: 0.01,
+            noise_std: 0.0,
+            seed: 1,
+            load: None,
+        };
+        let ExperimentOutcome::Record(r) = process_experiment(&lp, &op, &pe).unwrap() else {
+            panic!("the square element diverged")
+        };
+        let mut x = Experiment::from_record(shift(r.t), r.u, r.y, None, true).unwrap();
+        x.square = Some(q);
+        let (m, p) = (
+            relay_figures(&x).unwrap(),
+            predicted_cycle(&x, &g3, &s, &o).unwrap(),
+        );
+        assert!(
+            (m.period - p.period).abs() < 1e-9 * m.period,
+            "{m:?}\n{p:?}"
+        );
+        assert!(
+            (m.amplitude - p.amplitude).abs() < 1e-9 * m.amplitude,
+            "{m:?}\n{p:?}"
+        );
+    }
 }
