@@ -857,4 +857,57 @@ pub(super) mod tests {
             ));
         }
     }
+
+    /// The noise flag of the order selection (`sigma > 1e-6 ymax`): on a record with noise
+    /// above it the AIC decides, not the noise-free floor. `(0.03 s + 1) e^(-0.5 s)/((s + 1)(2 s
+    /// + 1))` (y up to 0.223) with sigma_v = 1e-6 (4.5 ymax x 1e-6): the (2, 0) fit is at the
+    /// floor (loss 1.8e-8 <= 1e-7; the noise-free rule would take it), the (2, 1) fit's loss is
+    /// 80 times lower, which the AIC (q_eff ln J + 2 k) prefers. The chosen model matches G(jw)
+    /// over the band the relay resolves (the far zero trades with the delay: not unique).
+    #[test]
+    fn above_the_noise_flag_the_aic_decides() {
+        use crate::sim::relay::{relay_experiment, RelayExperiment};
+        let g = Plant::parse("(0.03s+1) exp(-0.5s)/((s+1)(2s+1))").unwrap();
+        let e = RelayExperiment {
+            relay: BIASED,
+            integrator: false,
+            duration: 40.0,
+            dt: 0.01,
+            noise_std: 1e-6,
+            seed: 1,
+            load: None,
+            sampled: false,
+        };
+        let r = relay_experiment(&g, &e).unwrap();
+        let x = Experiment {
+            t: r.t,
+            u: r.u,
+            y: r.y,
+            switches: r.switches,
+            dt: 0.01,
+            hysteresis: None,
+            square: None,
+        };
+        let ymax = x.y.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        let id = identify_with(&x, &settings(None, None), &IdentOptions::default()).unwrap();
+        assert!(
+            id.noise_std > 1e-6 * ymax && id.noise_std < 1e-6 / ymax,
+            "{}",
+            id.noise_std
+        );
+        let loss = |n, m| id.candidates.iter().find(|c| (c.n, c.m) == (n, m)).unwrap();
+        assert!(loss(2, 0).loss <= 1e-7 && loss(2, 1).loss < 0.1 * loss(2, 0).loss);
+        let best = id
+            .candidates
+            .iter()
+            .min_by(|a, b| a.aic.total_cmp(&b.aic))
+            .unwrap();
+        assert_eq!((best.n, best.m), (2, 1));
+        assert_eq!((id.fit.n, id.fit.m), (2, 1));
+        let wc = 2.0 * std::f64::consts::PI / id.relay.period;
+        for w in [0.0, 0.25 * wc, 0.5 * wc, wc] {
+            let (a, b) = (id.plant.freq_response(w), g.freq_response(w));
+            assert!((a - b).norm() < 1e-3 * b.norm(), "w {w}: {a} vs {b}");
+        }
+    }
 }

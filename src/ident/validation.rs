@@ -1338,7 +1338,9 @@ mod tests {
         assert!((c.period - p).abs() < 1e-6 * p, "{} vs {p}", c.period);
         // a model the relay cannot hold: no cycle, and why
         let e = predicted_cycle(&x, &Plant::parse("exp(-0.5s)/(s-5)").unwrap(), &s, &o);
-        assert!(e.unwrap_err().contains("the model diverges under the relay"));
+        assert!(e
+            .unwrap_err()
+            .contains("the model diverges under the relay"));
         // a held input without its square element's figures
         let mut held = skeleton(40.0, 0.01, None);
         held.switches.push((103.0, 0.5));
