@@ -1171,6 +1171,10 @@ mod tests {
                 );
             }
         }
+        // a single sample: the output there, nothing propagated
+        let g = Plant::parse("2 exp(-0.5s)/(3s+1)").unwrap();
+        let c = StateSpace::from_tf(&g.tf).unwrap().c[0];
+        assert_eq!(simulate_input(&g, &sw, &[0.5], &[0.25]), vec![0.25 * c]);
         // a free response: no switches, x0 = 1 of a lag with its pole at -1/3
         let g = Plant::parse("2/(3s+1)").unwrap();
         let c = StateSpace::from_tf(&g.tf).unwrap().c[0];
