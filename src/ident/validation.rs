@@ -316,8 +316,11 @@ pub fn simulate_input(model: &Plant, switches: &[(f64, f64)], t: &[f64], x0: &[f
 fn response(x: &Experiment, model: &Plant, o: &IdentOptions) -> Vec<f64> {
     match o.inner_gain {
         Some(k) => {
-            let sp = crate::sim::inner::SetPoint::Schedule(&x.switches);
-            let dur = x.t[x.t.len() - 1] - x.t[0];
+            // the loop is simulated from t = 0: the schedule relative to the record's start
+            let t0 = x.t[0];
+            let sw: Vec<(f64, f64)> = x.switches.iter().map(|&(t, v)| (t - t0, v)).collect();
+            let sp = crate::sim::inner::SetPoint::Schedule(&sw);
+            let dur = x.t[x.t.len() - 1] - t0;
             match crate::sim::inner::inner_loop(model, k, &sp, dur, x.dt, 0.0, 1) {
                 Ok((rec, _)) => {
                     let mut y = rec.y;
@@ -1785,5 +1788,50 @@ mod tests {
             (m.amplitude - p.amplitude).abs() < 1e-9 * m.amplitude,
             "{m:?}\n{p:?}"
         );
+    }
+
+    /// The residual of an inner-loop record (the model's inner loop under the recorded relay
+    /// output): at the floor for the true model, for a record from t = 0 and the same record
+    /// from t = 100 s.
+    #[test]
+    fn the_residual_of_an_inner_loop_record() {
+        use super::super::identify::tests::settings;
+        let g = Plant::parse("exp(-0.4s)/(s-1)").unwrap();
+        let e = RelayExperiment {
+            relay: Relay {
+                high: 1.2,
+                low: -0.8,
+                hysteresis: 0.0,
+            },
+            integrator: false,
+            duration: 30.0,
+            dt: 0.01,
+            sampled: false,
+            noise_std: 0.0,
+            seed: 1,
+            load: None,
+        };
+        let rec = crate::sim::inner::inner_relay_experiment(&g, &e, 2.0).unwrap();
+        let o = IdentOptions {
+            inner_gain: Some(2.0),
+            ..IdentOptions::default()
+        };
+        let s = settings(Some(1), None);
+        for t0 in [0.0, 100.0] {
+            let x = Experiment {
+                t: rec.t.iter().map(|t| t + t0).collect(),
+                u: rec.u.clone(),
+                y: rec.y.clone(),
+                switches: rec.switches.iter().map(|&(t, u)| (t + t0, u)).collect(),
+                dt: 0.01,
+                hysteresis: None,
+                square: None,
+            };
+            let mut r = super::super::identify_with(&x, &s, &o).unwrap();
+            r.plant = g.clone();
+            let res = residual(&x, &r, &s, &o);
+            assert!(res.method.contains("inner loop"), "{}", res.method);
+            assert!(res.data_used < 1e-6, "t0 {t0}: {res:?}");
+        }
     }
 }
