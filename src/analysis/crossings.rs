@@ -729,6 +729,7 @@ fn upper_end(f: &dyn Fn(f64) -> f64, level: f64, w_last: f64) -> Option<f64> {
 mod tests {
     use super::*;
     use crate::analysis::open_loop_of as open;
+    use crate::analysis::tests::bisect;
     use crate::model::plant::is_rhp;
 
     /// A factored loop built from its roots (complex roots need not come in conjugate pairs).
@@ -753,20 +754,6 @@ mod tests {
             v /= s - Complex64::new(a, b);
         }
         v
-    }
-
-    /// A sign change of `f` on `[a, b]`, by 100 bisections.
-    fn bisect(f: &dyn Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-        let pa = f(a) > 0.0;
-        for _ in 0..100 {
-            let m = 0.5 * (a + b);
-            if (f(m) > 0.0) == pa {
-                a = m;
-            } else {
-                b = m;
-            }
-        }
-        0.5 * (a + b)
     }
 
     /// Brute force: the gain crossovers (sign changes of ln|L|) and the phase crossings (sign

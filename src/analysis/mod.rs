@@ -17,7 +17,7 @@ pub mod response;
 pub mod scan;
 
 use crate::controller::Controller;
-use crate::model::{Plant, PlantClass, UnstableType};
+use crate::model::{Plant, PlantClass, Tf, UnstableType};
 pub use crossings::{crossings, Crossings};
 use num_complex::Complex64;
 pub use response::{simulate, ResponseError};
@@ -517,6 +517,26 @@ pub fn analyze_plant(g: &Plant) -> Result<PlantAnalysis, AnalysisError> {
 // The step inputs are the simulation's (`crate::sim`), also reachable here by their old path.
 pub use crate::sim::StepInput;
 
+/// Whether the step error settles off zero: its final value `lim_{s->0} s E(s)` (the delay is 1
+/// at s = 0) is `-G(0)/(1 + L(0))` for a load and `1 - G(0) C_r(0)/(1 + L(0))` for the set
+/// point, here by exact rational algebra (common factors `s^k` cancel structurally, so integral
+/// action gives an exact 0 for a load). Nonzero beyond 1e-9 of the step's scale (1 for the set
+/// point, `|G(0)|` or 1 for an integrating plant for a load); a pole of the ratio at the origin
+/// (a closed-loop pole at 0) counts as nonzero.
+fn final_error_is_nonzero(cy: &Tf, cr: &Tf, g: &Plant, input: StepInput) -> bool {
+    let one_plus_l = Tf::gain(1.0).add(&cy.mul(&g.tf));
+    let at_zero = |n: &Tf| {
+        Tf::new(n.num.mul(&one_plus_l.den), n.den.mul(&one_plus_l.num))
+            .ok()
+            .and_then(|r| r.dc_value())
+    };
+    let (value, scale) = match input {
+        StepInput::Load => (at_zero(&g.tf), g.tf.dc_value().map_or(1.0, f64::abs)),
+        StepInput::Setpoint => (at_zero(&g.tf.mul(cr)).map(|v| 1.0 - v), 1.0),
+    };
+    value.is_none_or(|v| !(v.abs() <= 1e-9 * scale))
+}
+
 /// ISE by Parseval's theorem: `(1/pi) int_0^inf |E(jw)|^2 dw` with
 /// `E = -G/(s(1+L))` (load) or `E = (1 + L - G C_r)/(s(1+L))` (set point), on the adaptive grid
 /// of the loop with 3-point Gauss-Legendre panels, plus the tails.
@@ -542,7 +562,7 @@ pub fn ise_parseval(c: &Controller, g: &Plant, input: StepInput) -> Result<f64, 
         ev.norm_sqr()
     };
     let e0 = e(sc.w[0]);
-    if !e0.is_finite() || e0 > 1e12 {
+    if !e0.is_finite() || e0 > 1e12 || final_error_is_nonzero(&cy, &cr, g, input) {
         return Err(AnalysisError::NotApplicable(
             "the error does not return to zero (no integral action?): the ISE is infinite".into(),
         ));
@@ -608,5 +628,572 @@ pub(crate) fn open_loop_of(expr: &str) -> OpenLoop {
     OpenLoop {
         tf: g.tf,
         delay: g.delay,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::Pid;
+    use crate::model::Poly;
+    use std::f64::consts::PI;
+
+    fn rel(x: f64, y: f64) -> f64 {
+        (x - y).abs() / y.abs()
+    }
+
+    /// `x` is `Some` and within `tol` (relative) of `y`.
+    fn near(x: Option<f64>, y: f64, tol: f64) {
+        let v = x.unwrap_or_else(|| panic!("None, want {y}"));
+        assert!(rel(v, y) <= tol, "{v} vs {y} (tol {tol})");
+    }
+
+    /// A root of `f` on `[a, b]` (a sign change), by 200 bisections (shared by the analysis
+    /// modules' tests).
+    pub(super) fn bisect(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
+        let fa = f(a);
+        assert!(fa * f(b) <= 0.0, "no sign change on [{a}, {b}]");
+        for _ in 0..200 {
+            let m = 0.5 * (a + b);
+            if (f(m) > 0.0) == (fa > 0.0) {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        0.5 * (a + b)
+    }
+
+    /// `(w, f(w))` at the maximum of `f` on `[lo, hi]`: the best of 1e5 log points, refined by
+    /// 200 ternary steps in ln w between its neighbours (the maximum located to ~1e-8, its value
+    /// to rounding).
+    fn brute_max(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> (f64, f64) {
+        let n = 100_000;
+        let x = |i: usize| lo.ln() + (hi / lo).ln() * i as f64 / (n - 1) as f64;
+        let v: Vec<f64> = (0..n).map(|i| f(x(i).exp())).collect();
+        let best = (0..n).max_by(|&i, &j| v[i].total_cmp(&v[j])).unwrap();
+        assert!(
+            best > 0 && best + 1 < n,
+            "the maximum is at an end of [{lo}, {hi}]"
+        );
+        let (mut a, mut b) = (x(best - 1), x(best + 1));
+        for _ in 0..200 {
+            let (m1, m2) = (a + (b - a) / 3.0, b - (b - a) / 3.0);
+            if f(m1.exp()) < f(m2.exp()) {
+                a = m1;
+            } else {
+                b = m2;
+            }
+        }
+        let w = (0.5 * (a + b)).exp();
+        (w, f(w))
+    }
+
+    fn tf(num: Poly, den: Poly) -> OpenLoop {
+        OpenLoop {
+            tf: Tf::new(num, den).unwrap(),
+            delay: 0.0,
+        }
+    }
+
+    /// The closed loop `den + k num` has all its roots in the open left half plane.
+    fn roots_stable(num: &Poly, den: &Poly, k: f64) -> bool {
+        den.add(&num.scale(k)).roots().iter().all(|r| r.re < 0.0)
+    }
+
+    /// The first `n` phase crossings of `e^(-s)/(s+1)` (`w + atan w = (2m+1) pi`) or, for the
+    /// negative gain, of `-e^(-s)/(s+1)` at w > 0 (`w + atan w = 2 m pi`, m >= 1), bisected on
+    /// `[level - pi/2, level]`.
+    fn fopdt_crossings(negative: bool, n: usize) -> Vec<f64> {
+        (0..n)
+            .map(|m| {
+                let lev = if negative {
+                    2.0 * (m + 1) as f64 * PI
+                } else {
+                    (2 * m + 1) as f64 * PI
+                };
+                bisect(|w| w + w.atan() - lev, lev - 0.5 * PI, lev)
+            })
+            .collect()
+    }
+
+    /// wrap_deg maps every angle into (-360, 0] by whole turns: `a - 360 ceil(a/360)` (exact
+    /// for these halves of a degree), including the ends 0 and -360 and several turns off.
+    #[test]
+    fn wrap_deg_maps_into_the_turn_below_zero() {
+        for a in [
+            0.0, 90.0, 180.0, 359.5, 360.0, 540.0, 720.5, -0.5, -180.0, -359.5, -360.0, -400.0,
+            -719.0, -1080.0,
+        ] {
+            let want: f64 = a - 360.0 * (a / 360.0f64).ceil();
+            assert!(want > -360.0 && want <= 0.0, "{a}");
+            assert_eq!(wrap_deg(a), want, "{a}");
+        }
+    }
+
+    /// gain_margins on a list of phase crossings `(w, L)` with L = -|L|: the multipliers are
+    /// 1/|L| = 2.5, 0.5, 1.25, 1.25, 0.625, 0.625, 4, 0.25, so the upper margin is the smallest
+    /// above 1 (1.25, at its first frequency 1.1), the lower the factor 1/0.625 = 1.6 of the
+    /// largest below 1 (first at 1.9); equal multipliers keep the lowest frequency. All four
+    /// values are neither 0 nor +-1.
+    #[test]
+    fn gain_margins_take_the_nearest_multiplier_on_each_side() {
+        let neg = |x: f64| Complex64::new(-x, 0.0);
+        let phase = [
+            (0.3, neg(0.4)),
+            (0.7, neg(2.0)),
+            (1.1, neg(0.8)),
+            (1.5, neg(0.8)),
+            (1.9, neg(1.6)),
+            (2.3, neg(1.6)),
+            (2.6, neg(0.25)),
+            (3.2, neg(4.0)),
+        ];
+        let (gmu, gmuf, gml, gmlf) = gain_margins(&phase);
+        near(gmu, 1.25, 1e-15);
+        assert_eq!(gmuf, Some(1.1));
+        near(gml, 1.6, 1e-15);
+        assert_eq!(gmlf, Some(1.9));
+        // only one side
+        let (gmu, gmuf, gml, gmlf) = gain_margins(&phase[..1]);
+        near(gmu, 2.5, 1e-15);
+        assert_eq!((gmuf, gml, gmlf), (Some(0.3), None, None));
+        let (gmu, gmuf, gml, gmlf) = gain_margins(&phase[1..2]);
+        near(gml, 2.0, 1e-15);
+        assert_eq!((gmu, gmuf, gmlf), (None, None, Some(0.7)));
+        assert_eq!(gain_margins(&[]), (None, None, None, None));
+    }
+
+    /// L = 300 (s+1)^2/(s^3 (s+10)^2), conditionally stable. Its phase, -270 + 2 atan w -
+    /// 2 atan(w/10) degrees, is -180 where tan(atan w - atan(w/10)) = 1, i.e. w^2 - 9w + 10 = 0:
+    /// w = (9 -+ sqrt 41)/2, with |L| = 300 (1 + w^2)/(w^3 (100 + w^2)) = 3.620 and 0.2486 there
+    /// (|L| falls monotonically: one gain crossover, bisected). Both gain margins (the lower one
+    /// the factor |L(j w1)|), the phase margin -90 + 2 (atan w_c - atan(w_c/10)) = 19.8 deg,
+    /// the delay margin PM/w_c, Ms and Mt by a brute-force scan, and stability by the roots of
+    /// the characteristic polynomial.
+    #[test]
+    fn conditionally_stable_loop_has_both_gain_margins() {
+        let num = Poly::new(vec![300.0, 600.0, 300.0]);
+        let den = Poly::from_real_roots(&[0.0, 0.0, 0.0, -10.0, -10.0]);
+        let lp = tf(num.clone(), den.clone());
+        let l = |w: f64| {
+            let s = Complex64::new(0.0, w);
+            300.0 * (s + 1.0).powi(2) / (s.powi(3) * (s + 10.0).powi(2))
+        };
+        let mag = |w: f64| 300.0 * (1.0 + w * w) / (w.powi(3) * (100.0 + w * w));
+        let (w1, w2) = ((9.0 - 41f64.sqrt()) / 2.0, (9.0 + 41f64.sqrt()) / 2.0);
+        for w in [w1, w2] {
+            assert!(l(w).re < 0.0 && l(w).im.abs() < 1e-12 * mag(w), "{w}");
+            assert!(rel(l(w).norm(), mag(w)) < 1e-13);
+        }
+        assert!(roots_stable(&num, &den, 1.0));
+        let a = analyze_open_loop(&lp).unwrap();
+        assert!(a.closed_loop_stable && !a.closed_loop_marginal);
+        assert_eq!(a.closed_loop_rhp_poles, Some(0));
+        assert_eq!((a.open_loop_rhp_poles, a.open_loop_integrators), (0, 3));
+        near(a.gain_margin_upper, 1.0 / mag(w2), 1e-9);
+        near(a.gain_margin_upper_frequency, w2, 1e-9);
+        near(a.gain_margin_lower, mag(w1), 1e-9);
+        near(a.gain_margin_lower_frequency, w1, 1e-9);
+        near(a.gain_margin_first_crossing, 1.0 / mag(w1), 1e-9);
+        assert!(!a.crossings_truncated);
+        assert_eq!(a.phase_crossover_frequencies.len(), 2);
+        for (i, w) in [w1, w2].into_iter().enumerate() {
+            near(Some(a.phase_crossover_frequencies[i]), w, 1e-9);
+            near(Some(a.phase_crossover_multipliers[i]), 1.0 / mag(w), 1e-9);
+        }
+        let wc = bisect(|w| mag(w) - 1.0, w1, w2);
+        let pm = -90.0 + 2.0 * (wc.atan() - (wc / 10.0).atan()).to_degrees();
+        assert!((pm - 19.77).abs() < 0.01, "{pm}");
+        near(a.phase_margin_deg, pm, 1e-9);
+        near(a.phase_margin_min_deg, pm, 1e-9);
+        near(a.phase_margin_first_crossover_deg, pm, 1e-9);
+        near(a.phase_margin_frequency, wc, 1e-9);
+        assert_eq!(a.phase_margins.len(), 1);
+        assert_eq!(a.gain_crossover_frequencies.len(), 1);
+        near(Some(a.gain_crossover_frequencies[0]), wc, 1e-9);
+        near(a.delay_margin, pm.to_radians() / wc, 1e-9);
+        let (ws, ms) = brute_max(|w| 1.0 / (1.0 + l(w)).norm(), 1e-3, 1e3);
+        near(a.ms, ms, 1e-10);
+        near(a.ms_frequency, ws, 1e-6);
+        near(Some(a.robustness_index), 1.0 / ms, 1e-10);
+        near(Some(a.robustness_index_frequency), ws, 1e-6);
+        let (wt, mt) = brute_max(|w| (l(w) / (1.0 + l(w))).norm(), 1e-3, 1e3);
+        near(a.mt, mt, 1e-10);
+        near(a.mt_frequency, wt, 1e-6);
+        assert!(a.stabilising_multipliers.is_empty());
+    }
+
+    /// A stable loop with a negative phase margin: L = 5 s^2/(s+1)^2 (closed loop 6 s^2 + 2 s +
+    /// 1) crosses |L| = 5 w^2/(1 + w^2) = 1 at w = 1/2, where arg L = pi - 2 atan(1/2) =
+    /// +126.9 deg: the margin is 180 + (126.9 - 360) = -2 atan(1/2) = -53.1 deg, and the delay
+    /// that turns L(j/2) onto -1 is (2 pi - 2 atan(1/2))/(1/2). No phase crossing (arg L in
+    /// (0, 180) at every w > 0); Ms and Mt by a brute-force scan.
+    #[test]
+    fn stable_loop_with_a_negative_phase_margin() {
+        let num = Poly::new(vec![0.0, 0.0, 5.0]);
+        let den = Poly::from_real_roots(&[-1.0, -1.0]);
+        assert!(roots_stable(&num, &den, 1.0));
+        let l = |w: f64| {
+            let s = Complex64::new(0.0, w);
+            5.0 * s * s / (s + 1.0).powi(2)
+        };
+        let a = analyze_open_loop(&tf(num, den)).unwrap();
+        assert!(a.closed_loop_stable);
+        let pm = -2.0 * 0.5f64.atan().to_degrees();
+        near(a.phase_margin_deg, pm, 1e-10);
+        near(a.phase_margin_frequency, 0.5, 1e-10);
+        near(
+            a.delay_margin,
+            (2.0 * PI - 2.0 * 0.5f64.atan()) / 0.5,
+            1e-10,
+        );
+        assert!(a.phase_crossover_frequencies.is_empty());
+        assert_eq!((a.gain_margin_upper, a.gain_margin_lower), (None, None));
+        let (ws, ms) = brute_max(|w| 1.0 / (1.0 + l(w)).norm(), 1e-3, 1e3);
+        near(a.ms, ms, 1e-10);
+        near(a.ms_frequency, ws, 1e-6);
+        let (wt, mt) = brute_max(|w| (l(w) / (1.0 + l(w))).norm(), 1e-3, 1e3);
+        near(a.mt, mt, 1e-10);
+        near(a.mt_frequency, wt, 1e-6);
+    }
+
+    /// The limits w -> 0 and w -> inf as the peaks, closed forms of stable first-order loops:
+    /// * -0.5 e^(-s)/(s+1): |1 + L| >= 1 - |L| = 1 - 0.5/sqrt(1 + w^2) > 0.5 for w > 0, so
+    ///   inf |1 + L| = 0.5 (Ms = 2) and sup |T| <= 1/(2 sqrt(1 + w^2) - 1) = 1 at w = 0; its
+    ///   crossings are w = 0 (multiplier 2, the upper margin) and w + atan w = 2 m pi (the first
+    ///   at w > 0 has multiplier 2 sqrt(1 + w^2));
+    /// * 1/(s+1): |1 + L|^2 = (4 + w^2)/(1 + w^2) falls to 1 (Ms = 1 at inf), |T| = 1/|2 + jw|
+    ///   is 1/2 at 0;
+    /// * -0.5 (s+0.5)/(s+1): |1 + L|^2 = (w^2/4 + 9/16)/(1 + w^2) falls to 1/4 (Ms = 2 at inf),
+    ///   |T|^2 = (w^2 + 1/4)/(w^2 + 9/4) rises to 1;
+    /// * 0.5 (s+0.5)/(s+1): |1 + L|^2 = (9 w^2/4 + 25/16)/(1 + w^2) rises from 25/16 (Ms = 0.8
+    ///   at 0), |T|^2 = (w^2 + 1/4)/(9 w^2 + 25/4) rises to 1/9 (Mt = 1/3 at inf);
+    /// * 0.5 (s+0.5) e^(-s)/(s+1): |L| < 1/2 rises to 1/2, so |1 + L| >= 1 - |L| > 1/2 with the
+    ///   infimum 1/2 approached at the tail's crossings (Ms = 2 at inf), and |T| <= |L|/(1 - |L|)
+    ///   < 1 approaches 1 there.
+    #[test]
+    fn peaks_at_the_limits_of_the_frequency_axis() {
+        let inf = f64::INFINITY;
+        let cases = [
+            ("-0.5exp(-s)/(s+1)", 2.0, 0.0, 1.0, 0.0),
+            ("1/(s+1)", 1.0, inf, 0.5, 0.0),
+            ("-0.5*(s+0.5)/(s+1)", 2.0, inf, 1.0, inf),
+            ("0.5*(s+0.5)/(s+1)", 0.8, 0.0, 1.0 / 3.0, inf),
+            ("0.5*(s+0.5)*exp(-s)/(s+1)", 2.0, inf, 1.0, inf),
+        ];
+        for (expr, ms, ms_w, mt, mt_w) in cases {
+            let a = analyze_open_loop(&open_loop_of(expr)).unwrap();
+            assert!(a.closed_loop_stable, "{expr}");
+            near(a.ms, ms, 1e-12);
+            near(Some(a.robustness_index), 1.0 / ms, 1e-12);
+            assert_eq!(a.ms_frequency, Some(ms_w), "{expr}");
+            assert_eq!(a.robustness_index_frequency, ms_w, "{expr}");
+            near(a.mt, mt, 1e-12);
+            assert_eq!(a.mt_frequency, Some(mt_w), "{expr}");
+        }
+        let a = analyze_open_loop(&open_loop_of("-0.5exp(-s)/(s+1)")).unwrap();
+        let w = fopdt_crossings(true, 1)[0];
+        assert!(a.crossings_truncated);
+        assert_eq!(a.phase_crossover_frequencies[0], 0.0);
+        near(Some(a.phase_crossover_frequencies[1]), w, 1e-10);
+        near(a.gain_margin_upper, 2.0, 1e-12);
+        assert_eq!(a.gain_margin_upper_frequency, Some(0.0));
+        assert_eq!(
+            (a.gain_margin_lower, a.gain_margin_lower_frequency),
+            (None, None)
+        );
+        near(
+            a.gain_margin_first_crossing,
+            2.0 * (1.0 + w * w).sqrt(),
+            1e-10,
+        );
+        assert!(a.phase_margins.is_empty() && a.phase_margin_deg.is_none());
+        assert_eq!(a.delay_margin, None);
+    }
+
+    /// 8/(s+1)^3 meets -1 at w = sqrt 3 (8/(1 + j sqrt 3)^3 = 8/(8 e^(j pi))): closed-loop poles
+    /// +-j sqrt 3, marginal, no margins; the stabilising multipliers are (0, 1) (the critical gain
+    /// 8 of 1/(s+1)^3). 10/(s+1)^3 has the two RHP roots -1 + 10^(1/3) e^(+-j pi/3) of
+    /// (s+1)^3 + 10 and multipliers (0, 0.8); 20/(s+1)^3 (0, 0.4). The robustness index is
+    /// min |1 + L| (a brute-force scan) for unstable loops as well.
+    #[test]
+    fn marginal_and_unstable_loops() {
+        let a = analyze_open_loop(&open_loop_of("8/(s+1)^3")).unwrap();
+        assert!(a.closed_loop_marginal && !a.closed_loop_stable);
+        assert_eq!((a.ms, a.mt, a.delay_margin), (None, None, None));
+        assert_eq!((a.gain_margin_upper, a.gain_margin_lower), (None, None));
+        assert_eq!(a.stabilising_multipliers.len(), 1);
+        assert_eq!(a.stabilising_multipliers[0][0], 0.0);
+        near(Some(a.stabilising_multipliers[0][1]), 1.0, 1e-10);
+        for (k, top) in [(10.0, 0.8), (20.0, 0.4)] {
+            let num = Poly::constant(k);
+            let den = Poly::from_real_roots(&[-1.0, -1.0, -1.0]);
+            let rhp = den.add(&num).roots().iter().filter(|r| r.re > 0.0).count();
+            assert_eq!(rhp, 2);
+            let a = analyze_open_loop(&tf(num, den)).unwrap();
+            assert!(!a.closed_loop_stable && !a.closed_loop_marginal);
+            assert_eq!(a.closed_loop_rhp_poles, Some(rhp));
+            assert_eq!(
+                closed_loop_rhp(&open_loop_of(&format!("{k}/(s+1)^3"))),
+                Ok(Some(2))
+            );
+            assert_eq!(a.stabilising_multipliers.len(), 1, "{k}");
+            assert_eq!(a.stabilising_multipliers[0][0], 0.0);
+            near(Some(a.stabilising_multipliers[0][1]), top, 1e-10);
+            assert_eq!(
+                (a.ms, a.gain_margin_upper, a.delay_margin),
+                (None, None, None)
+            );
+            let l = |w: f64| k / (Complex64::new(1.0, w)).powi(3);
+            let (w, s) = brute_max(|w| 1.0 / (1.0 + l(w)).norm(), 1e-3, 1e3);
+            near(Some(a.robustness_index), 1.0 / s, 1e-10);
+            near(Some(a.robustness_index_frequency), w, 1e-6);
+        }
+        assert_eq!(closed_loop_rhp(&open_loop_of("5/(s+1)^3")), Ok(Some(0)));
+        // 4/(s^2 - 1) is real on the axis (-4/(1 + w^2), along the negative real axis, so no
+        // ray count) and passes through -1 at w = sqrt 3: closed loop s^2 + 3, marginal
+        let a = analyze_open_loop(&open_loop_of("4/(s^2-1)")).unwrap();
+        assert!(a.closed_loop_marginal && !a.closed_loop_stable);
+        assert!(crossings(&open_loop_of("4/(s^2-1)")).ray.is_none());
+    }
+
+    /// The stabilising multipliers of `L` against the phase crossings (bisected on the phase
+    /// written as a sum of atans) and the characteristic polynomial's roots:
+    /// * K 36 (s+1)^2/(s^3 (s+6)^2), phase -270 + 2 atan w - 2 atan(w/6) deg: -180 at w = 2 and
+    ///   3 (tan(atan w - atan(w/6)) = 1: w^2 - 5w + 6 = 0), |L| = 9K/16 and 8K/27 there, so k in
+    ///   (16/(9K), 27/(8K)), for K = 1, 1e6 and 1e-12 (multipliers 1.9 apart, near 1e-6, 1e12);
+    /// * the same times the lead (s/30 + 1)^2/(s/300 + 1)^2, whose phase rises back above -180
+    ///   and falls again: four crossings, two disjoint intervals;
+    /// * K (s+1)^2/s^3 (-180 at w = 1 only, |L| = 2K): k > 1/(2K), here 2 (K = 1/4);
+    /// * 1/(s+1), no crossing: every k > 0.
+    #[test]
+    fn stabilising_multipliers_match_the_characteristic_roots() {
+        let inf = f64::INFINITY;
+        let base_num = Poly::new(vec![36.0, 72.0, 36.0]);
+        let base_den = Poly::from_real_roots(&[0.0, 0.0, 0.0, -6.0, -6.0]);
+        let lead = |w: f64| 2.0 * ((w / 30.0).atan() - (w / 300.0).atan());
+        let base_phase = |w: f64| -1.5 * PI + 2.0 * (w.atan() - (w / 6.0).atan());
+        let lead_num = Poly::from_real_roots(&[-30.0, -30.0]).scale(100.0);
+        let lead_den = Poly::from_real_roots(&[-300.0, -300.0]);
+        let mut cases: Vec<(Poly, Poly, Vec<f64>, bool)> = Vec::new();
+        for k in [1.0, 1e6, 1e-12] {
+            let ks = vec![16.0 / (9.0 * k), 27.0 / (8.0 * k)];
+            cases.push((base_num.scale(k), base_den.clone(), ks, false));
+        }
+        // the lead: crossings where base + lead phase = -pi, bisected between sign changes on
+        // a log grid
+        let ph = |w: f64| base_phase(w) + lead(w) + PI;
+        let grid: Vec<f64> = (0..=6000)
+            .map(|i| 10f64.powf(-2.0 + f64::from(i) / 1000.0))
+            .collect();
+        let ws: Vec<f64> = grid
+            .windows(2)
+            .filter(|c| ph(c[0]) * ph(c[1]) < 0.0)
+            .map(|c| bisect(ph, c[0], c[1]))
+            .collect();
+        assert_eq!(ws.len(), 4, "{ws:?}");
+        let (n2, d2) = (base_num.mul(&lead_num), base_den.mul(&lead_den));
+        let ks: Vec<f64> = ws
+            .iter()
+            .map(|w| (d2.eval_jw(*w) / n2.eval_jw(*w)).norm())
+            .collect();
+        cases.push((n2.clone(), d2.clone(), ks, false));
+        cases.push((
+            Poly::new(vec![0.25, 0.5, 0.25]),
+            Poly::new(vec![0.0, 0.0, 0.0, 1.0]),
+            vec![2.0],
+            true,
+        ));
+        cases.push((Poly::constant(1.0), Poly::new(vec![1.0, 1.0]), vec![], true));
+        for (num, den, ks, last_open) in cases {
+            let lp = tf(num.clone(), den.clone());
+            let cr = crossings(&lp);
+            let got = stabilising_multipliers(&lp, &cr).unwrap();
+            // the expected intervals: stable gaps between the multipliers, by the roots at the
+            // gap's geometric midpoint (2 k_last for the last, open one)
+            let mut edges = vec![0.0];
+            edges.extend(ks.iter().copied());
+            edges.push(inf);
+            let mut want: Vec<[f64; 2]> = Vec::new();
+            for g in edges.windows(2) {
+                let k = match (g[0] == 0.0, g[1].is_infinite()) {
+                    (true, true) => 1.0,
+                    (true, false) => 0.5 * g[1],
+                    (false, true) => 2.0 * g[0],
+                    (false, false) => (g[0] * g[1]).sqrt(),
+                };
+                if roots_stable(&num, &den, k) {
+                    want.push([g[0], g[1]]);
+                }
+            }
+            assert_eq!(got.len(), want.len(), "{got:?} vs {want:?}");
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    g[0] == w[0] || rel(g[0], w[0]) < 1e-9,
+                    "{got:?} vs {want:?}"
+                );
+                assert!(
+                    g[1] == w[1] || rel(g[1], w[1]) < 1e-9,
+                    "{got:?} vs {want:?}"
+                );
+            }
+            assert_eq!(want.last().is_some_and(|w| w[1] == inf), last_open);
+        }
+    }
+
+    /// A static loop L = -1/2 has no closed-loop poles at all (1 + k L = 1 - k/2 is a number),
+    /// so every k > 0 but its critical multiplier 2 (the crossing at w = 0) is stable; its curve
+    /// is a point on the negative real axis, which the ray count does not cover (the scan's
+    /// count decides each gap), and the two stable gaps on either side of 2 are reported as one.
+    #[test]
+    fn stabilising_multipliers_of_a_static_loop_come_from_the_scan() {
+        let lp = OpenLoop {
+            tf: Tf::gain(-0.5),
+            delay: 0.0,
+        };
+        let cr = crossings(&lp);
+        assert!(cr.ray.is_none());
+        assert_eq!(cr.phase.len(), 1);
+        assert_eq!(cr.phase[0], (0.0, Complex64::new(-0.5, 0.0)));
+        assert_eq!(
+            stabilising_multipliers(&lp, &cr).unwrap(),
+            vec![[0.0, f64::INFINITY]]
+        );
+    }
+
+    /// Plants: e^(-s)/(s+1) (crossings w + atan w = (2m+1) pi, critical gains sqrt(1 + w^2),
+    /// stabilised by k in (0, K_u)) and -e^(-s)/(s+1) (a crossing at w = 0 with gain 1, then
+    /// w + atan w = 2 m pi: stabilised by k < 1, where |k G| < 1 at every w, and not beyond,
+    /// where (s+1) e^s = k has a real root s > 0; the ultimate point is the first crossing at
+    /// w > 0).
+    #[test]
+    fn plant_analysis_matches_the_phase_equation() {
+        for negative in [false, true] {
+            let expr = if negative {
+                "-exp(-s)/(s+1)"
+            } else {
+                "exp(-s)/(s+1)"
+            };
+            let g = Plant::parse(expr).unwrap();
+            let a = analyze_plant(&g).unwrap();
+            let ws = fopdt_crossings(negative, 3);
+            let mut pc = a.phase_crossings.clone();
+            if negative {
+                assert_eq!(pc[0].frequency, 0.0);
+                near(Some(pc[0].critical_gain), 1.0, 1e-12);
+                pc.remove(0);
+            }
+            assert!(pc.len() >= 3 && a.crossings_truncated, "{expr}");
+            for (p, w) in pc.iter().zip(&ws) {
+                near(Some(p.frequency), *w, 1e-10);
+                near(Some(p.critical_gain), (1.0 + w * w).sqrt(), 1e-10);
+            }
+            let (wu, ku) = (ws[0], (1.0 + ws[0] * ws[0]).sqrt());
+            near(a.ultimate_frequency, wu, 1e-10);
+            near(a.ultimate_gain, ku, 1e-10);
+            near(a.ultimate_period, 2.0 * PI / wu, 1e-10);
+            let (w, k) = ultimate_point(&g).unwrap().unwrap();
+            near(Some(w), wu, 1e-10);
+            near(Some(k), ku, 1e-10);
+            let top = if negative { 1.0 } else { ku };
+            assert!(a.stabilisable_by_proportional);
+            assert_eq!(a.stabilising_gain_intervals.len(), 1, "{expr}");
+            assert_eq!(
+                a.stabilising_gain_interval,
+                Some(a.stabilising_gain_intervals[0])
+            );
+            let iv = a.stabilising_gain_intervals[0];
+            assert_eq!(iv[0], 0.0);
+            near(Some(iv[1]), top, 1e-10);
+        }
+        // theta > tau for an unstable FOPDT: no proportional gain stabilises it
+        let a = analyze_plant(&Plant::parse("exp(-1.2s)/(s-1)").unwrap()).unwrap();
+        assert!(!a.stabilisable_by_proportional && a.stabilising_gain_interval.is_none());
+        // a rational plant lists all its crossings: 1/(s+1)^4 at w = 1, K_u = 4
+        let a = analyze_plant(&Plant::parse("1/(s+1)^4").unwrap()).unwrap();
+        assert!(!a.crossings_truncated && a.phase_crossings.len() == 1);
+        near(a.ultimate_gain, 4.0, 1e-10);
+    }
+
+    /// kc/ti or kc td may overflow where kc, ti and td are finite: each infinite gain is
+    /// refused as such; finite gains are analysed.
+    #[test]
+    fn infinite_pid_gains_are_refused() {
+        let g = Plant::parse("1/(s+1)").unwrap();
+        let p0 = Pid::ideal(1.0, 2.0, 0.5, 10.0).unwrap();
+        assert!(analyze_loop(&Controller::Pid(p0.clone()), &g).is_ok());
+        for j in 0..3 {
+            let mut p = p0.clone();
+            let v = [&mut p.kp, &mut p.ki, &mut p.kd];
+            *v[j] = f64::INFINITY;
+            assert_eq!(
+                analyze_loop(&Controller::Pid(p), &g),
+                Err(AnalysisError::NonFinite("the PID gains kc/ti or kc*td")),
+                "{j}"
+            );
+        }
+    }
+
+    /// Parseval ISE against closed forms:
+    /// * PI (kp, ki) on 1/(s+1): the load error is -1/(s^2 + (1 + kp) s + ki) and the set-point
+    ///   error (s + 1 + kp (1 - b))/(s^2 + (1 + kp) s + ki), whose ISE (the impulse response of
+    ///   (b1 s + b0)/(s^2 + a1 s + a0)) is (b1^2 a0 + b0^2)/(2 a0 a1);
+    /// * P (k) on e^(-theta s)/s, set point: E = 1/(s + k e^(-theta s)), the fundamental solution
+    ///   x of x' = -k x(t - theta). Its U(tau) = int x(t) x(t + tau) dt has U(theta) = 1/(2k)
+    ///   (from int d(x^2) = -1) and U'(tau) = -k U(theta - tau) on [0, theta], so U = A cos k tau
+    ///   + B sin k tau with B = -1/(2k), A (1 - sin k theta) = -B cos k theta: the ISE is U(0) =
+    ///   (1 + sin k theta)/(2 k cos k theta).
+    #[test]
+    fn ise_matches_closed_forms() {
+        let g = Plant::parse("1/(s+1)").unwrap();
+        for (kp, ki, b) in [(1.0, 0.5, 1.0), (1.0, 0.5, 0.5), (0.4, 2.0, 0.0)] {
+            let c = Controller::parse(&format!("pid:kp={kp},ki={ki},kd=0,tf=0,b={b}")).unwrap();
+            let (a1, a0) = (1.0 + kp, ki);
+            let ise = |b1: f64, b0: f64| (b1 * b1 * a0 + b0 * b0) / (2.0 * a0 * a1);
+            let load = ise_parseval(&c, &g, StepInput::Load).unwrap();
+            assert!(rel(load, ise(0.0, 1.0)) < 1e-9, "{kp} {ki}: {load}");
+            let sp = ise_parseval(&c, &g, StepInput::Setpoint).unwrap();
+            let want = ise(1.0, 1.0 + kp * (1.0 - b));
+            assert!(rel(sp, want) < 1e-9, "{kp} {ki} {b}: {sp} vs {want}");
+        }
+        for (k, theta) in [(0.5, 1.0), (1.0, 0.5), (0.3, 2.0)] {
+            let g = Plant::parse(&format!("exp(-{theta}s)/s")).unwrap();
+            let c = Controller::parse(&format!("p:kc={k}")).unwrap();
+            let sp = ise_parseval(&c, &g, StepInput::Setpoint).unwrap();
+            let kt: f64 = k * theta;
+            let want = (1.0 + kt.sin()) / (2.0 * k * kt.cos());
+            assert!(rel(sp, want) < 1e-9, "{k} {theta}: {sp} vs {want}");
+        }
+    }
+
+    /// The ISE of an unstable loop (PI with kc = 10 on 1/(s+1)^3, beyond the critical gain 8)
+    /// and of an error that settles off zero (P control of 1/(s+1): the load error tends to
+    /// -1/(1 + k); of e^(-s)/s: the load error to -1/k) are refused.
+    #[test]
+    fn ise_refuses_unstable_loops_and_steady_errors() {
+        let c = Controller::parse("pi:kc=10,ti=5").unwrap();
+        let g = Plant::parse("1/(s+1)^3").unwrap();
+        assert_eq!(
+            ise_parseval(&c, &g, StepInput::Load),
+            Err(AnalysisError::UnstableClosedLoop("the ISE"))
+        );
+        // the load error's final value -G(0)/(1 + k G(0)): -1/2, -1/201 and -1/k; the set
+        // point's 1 - k G(0)/(1 + k G(0)) = 1/(1 + k): 1/2 (an integrating plant has none)
+        let cases = [
+            ("p:kc=1", "1/(s+1)", StepInput::Load),
+            ("p:kc=200", "1/(s+1)", StepInput::Load),
+            ("p:kc=0.5", "exp(-s)/s", StepInput::Load),
+            ("p:kc=1", "1/(s+1)", StepInput::Setpoint),
+        ];
+        for (ctrl, plant, input) in cases {
+            let c = Controller::parse(ctrl).unwrap();
+            let g = Plant::parse(plant).unwrap();
+            let r = ise_parseval(&c, &g, input);
+            assert!(
+                matches!(r, Err(AnalysisError::NotApplicable(_))),
+                "{plant}: {r:?}"
+            );
+        }
     }
 }

@@ -875,25 +875,13 @@ pub fn stabilisability(g: &Plant, a: &super::PlantAnalysis) -> Stabilisability {
 mod stabilisability_tests {
     use super::*;
     use crate::analysis::analyze_plant;
+    use crate::analysis::tests::bisect;
 
     fn facts(expr: &str) -> (Plant, crate::analysis::PlantAnalysis, Stabilisability) {
         let g = Plant::parse(expr).unwrap();
         let a = analyze_plant(&g).unwrap();
         let st = stabilisability(&g, &a);
         (g, a, st)
-    }
-
-    /// The root of an increasing `f` on `[a, b]` by bisection.
-    fn bisect(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-        for _ in 0..200 {
-            let m = 0.5 * (a + b);
-            if f(m) < 0.0 {
-                a = m;
-            } else {
-                b = m;
-            }
-        }
-        0.5 * (a + b)
     }
 
     fn close(p: Option<BoundaryPoint>, w: f64, k: f64) -> bool {
