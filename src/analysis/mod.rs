@@ -912,6 +912,30 @@ mod tests {
         assert_eq!(a.delay_margin, None);
     }
 
+    /// A biproper delayed loop whose |L| falls towards |L(j inf)| = 1/2: L = 0.5 (s+2) e^(-theta
+    /// s)/(s+1), |L| = 0.5 sqrt((w^2 + 4)/(w^2 + 1)) < 1 for w > 0 (stable by the small gain
+    /// theorem). It passes closest to -1 near its first phase crossings, where |1 + L| = 1 - |L|
+    /// is smallest: Ms and Mt against a brute-force scan over [1e-3, 1e3] (the frequencies to
+    /// the scan's 1e-6), for theta = 1 and 10.
+    #[test]
+    fn peaks_of_a_biproper_delayed_loop_with_falling_gain() {
+        for theta in [1.0, 10.0] {
+            let expr = format!("0.5*(s+2)*exp(-{theta}s)/(s+1)");
+            let a = analyze_open_loop(&open_loop_of(&expr)).unwrap();
+            assert!(a.closed_loop_stable, "{expr}");
+            let l = |w: f64| {
+                let s = Complex64::new(0.0, w);
+                0.5 * (s + 2.0) * (-s * theta).exp() / (s + 1.0)
+            };
+            let (ws, ms) = brute_max(|w| 1.0 / (1.0 + l(w)).norm(), 1e-3, 1e3);
+            near(a.ms, ms, 1e-9);
+            near(a.ms_frequency, ws, 1e-6);
+            let (wt, mt) = brute_max(|w| (l(w) / (1.0 + l(w))).norm(), 1e-3, 1e3);
+            near(a.mt, mt, 1e-9);
+            near(a.mt_frequency, wt, 1e-6);
+        }
+    }
+
     /// 8/(s+1)^3 meets -1 at w = sqrt 3 (8/(1 + j sqrt 3)^3 = 8/(8 e^(j pi))): closed-loop poles
     /// +-j sqrt 3, marginal, no margins; the stabilising multipliers are (0, 1) (the critical gain
     /// 8 of 1/(s+1)^3). 10/(s+1)^3 has the two RHP roots -1 + 10^(1/3) e^(+-j pi/3) of
@@ -1039,6 +1063,48 @@ mod tests {
                 );
             }
             assert_eq!(want.last().is_some_and(|w| w[1] == inf), last_open);
+        }
+    }
+
+    /// A pure delay L = c e^(-s) meets the negative real axis at every crossing with the same
+    /// |L| = |c|: w = (2m+1) pi for c = 1/2, w = 0 and 2 m pi for c = -1/2. The equal
+    /// multipliers 2 are one edge, and k c e^(-s) is stable exactly for k |c| < 1 (the
+    /// characteristic equation e^s = -k c has roots with Re s = ln(k |c|)): the one interval
+    /// (0, 2), open above because the listed crossings are truncated.
+    #[test]
+    fn stabilising_multipliers_of_a_pure_delay() {
+        for c in [0.5, -0.5] {
+            let lp = OpenLoop {
+                tf: Tf::gain(c),
+                delay: 1.0,
+            };
+            let cr = crossings(&lp);
+            assert!(
+                cr.truncated && cr.phase.len() >= 3,
+                "{c}: {}",
+                cr.phase.len()
+            );
+            for (i, (w, l)) in cr.phase.iter().enumerate() {
+                let m = i as f64;
+                let want = if c > 0.0 {
+                    (2.0 * m + 1.0) * PI
+                } else {
+                    2.0 * m * PI
+                };
+                assert!(
+                    (w - want).abs() <= 1e-9 * want.max(1.0),
+                    "{c}: {w} vs {want}"
+                );
+                near(Some(1.0 / l.norm()), 2.0, 1e-12);
+            }
+            assert_eq!(
+                stabilising_multipliers(&lp, &cr).unwrap(),
+                vec![[0.0, 2.0]],
+                "{c}"
+            );
+            let a = analyze_open_loop(&lp.scaled(1.5)).unwrap();
+            assert!(a.closed_loop_stable, "{c}");
+            near(a.gain_margin_upper, 4.0 / 3.0, 1e-12);
         }
     }
 
