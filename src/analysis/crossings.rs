@@ -1056,6 +1056,9 @@ mod tests {
             "(s-1)/((s+1)*(s+2))",
             "1/((s+0.1)*(s^2+1)*(s^2+0.03*s+1.69)*(s^2+0.03*s+2.25))",
             "-(s^2+s+1)/(s^2+3*s+1)",
+            // roots at |s| = 100, far above 1: the side of the point at infinity is taken at
+            // w_last/1e6, not in the band (the count for k > 2 is 2)
+            "-0.5*(s^2-50*s+10000)/(s^2+50*s+10000)",
         ] {
             let lp = open(expr);
             let cr = crossings(&lp);
@@ -1078,6 +1081,30 @@ mod tests {
                 assert_eq!(cr.rhp_at(k), Some(want), "{expr} at k = {k}: {ray:?}");
             }
         }
+    }
+
+    /// The tail of (s+1) e^(-0.6 s)/(s^2 (s+10)): its phase -pi + atan w - atan(w/10) - 0.6 w
+    /// rises from -pi at 0+ to a maximum of about -3.02 rad and falls back through -pi where
+    /// atan w - atan(w/10) = 0.6 w (bisected): the first phase crossing, multiplier 1/|L| there
+    /// (10.59). A delayed loop whose |L| stays above 1 for some 16,000 crossings (1e5 e^(-s)/(s+1),
+    /// crossings near (2m+1) pi up to |L| = 1 at w = 1e5) lists exactly MAX_CROSSINGS of them.
+    #[test]
+    fn delayed_tail_from_a_phase_maximum_and_the_crossing_cap() {
+        let lp = open("(s+1)*exp(-0.6s)/(s^2*(s+10))");
+        let w = bisect(|w: f64| w.atan() - (w / 10.0).atan() - 0.6 * w, 0.5, 3.0);
+        let cr = crossings(&lp);
+        let (w0, l0) = cr.phase[0];
+        assert!((w0 - w).abs() < 1e-9 * w, "{w0} vs {w}");
+        let s = Complex64::new(0.0, w);
+        let mag = ((s + 1.0) / (s * s * (s + 10.0))).norm();
+        assert!(
+            (1.0 / l0.norm() - 1.0 / mag).abs() < 1e-9 / mag,
+            "{l0} vs {mag}"
+        );
+        assert!((1.0 / mag - 10.59).abs() < 0.01, "{}", 1.0 / mag);
+        let big = crossings(&open("1e5*exp(-s)/(s+1)"));
+        assert!(big.truncated);
+        assert_eq!(big.phase.len(), MAX_CROSSINGS);
     }
 
     /// A second method: `rhp_at(k)` of delayed loops equals the Nyquist winding count of the
