@@ -1108,6 +1108,37 @@ mod tests {
         }
     }
 
+    /// L = e^(-s) passes through -1 at every crossing w = (2m+1) pi (closed-loop poles on the
+    /// axis, the roots of e^s = -1): marginal, with no RHP count (the winding of the scan is
+    /// undefined there) and no margins; 0.999 e^(-s) is stable and 1.001 e^(-s) unstable.
+    #[test]
+    fn a_pure_delay_of_unit_gain_is_marginal() {
+        let pure = |c: f64| OpenLoop {
+            tf: Tf::gain(c),
+            delay: 1.0,
+        };
+        let a = analyze_open_loop(&pure(1.0)).unwrap();
+        assert!(a.closed_loop_marginal && !a.closed_loop_stable);
+        assert_eq!(a.closed_loop_rhp_poles, None);
+        assert_eq!(
+            (a.gain_margin_upper, a.ms, a.delay_margin),
+            (None, None, None)
+        );
+        assert!(analyze_open_loop(&pure(0.999)).unwrap().closed_loop_stable);
+        let u = analyze_open_loop(&pure(1.001)).unwrap();
+        assert!(!u.closed_loop_stable && !u.closed_loop_marginal);
+        // e^(-s)/(s+1) at its ultimate gain sqrt(1 + w^2), w + atan w = pi: marginal too, by
+        // the crossing through -1 (whatever side of it the scan's winding passes)
+        let w = bisect(|w| w + w.atan() - PI, 1.0, 3.0);
+        let ku = (1.0 + w * w).sqrt();
+        let a = analyze_open_loop(&open_loop_of(&format!("{ku}*exp(-s)/(s+1)"))).unwrap();
+        assert!(a.closed_loop_marginal && !a.closed_loop_stable, "{ku}");
+        assert_eq!(
+            (a.gain_margin_upper, a.ms, a.delay_margin),
+            (None, None, None)
+        );
+    }
+
     /// A static loop L = -1/2 has no closed-loop poles at all (1 + k L = 1 - k/2 is a number),
     /// so every k > 0 but its critical multiplier 2 (the crossing at w = 0) is stable; its curve
     /// is a point on the negative real axis, which the ray count does not cover (the scan's
