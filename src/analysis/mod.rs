@@ -562,7 +562,7 @@ pub fn ise_parseval(c: &Controller, g: &Plant, input: StepInput) -> Result<f64, 
         ev.norm_sqr()
     };
     let e0 = e(sc.w[0]);
-    if !e0.is_finite() || e0 > 1e12 || final_error_is_nonzero(&cy, &cr, g, input) {
+    if !e0.is_finite() || final_error_is_nonzero(&cy, &cr, g, input) {
         return Err(AnalysisError::NotApplicable(
             "the error does not return to zero (no integral action?): the ISE is infinite".into(),
         ));
@@ -1244,7 +1244,13 @@ mod tests {
     #[test]
     fn ise_matches_closed_forms() {
         let g = Plant::parse("1/(s+1)").unwrap();
-        for (kp, ki, b) in [(1.0, 0.5, 1.0), (1.0, 0.5, 0.5), (0.4, 2.0, 0.0)] {
+        // ki = 1e-8: an error that settles, but slowly (E(0) = -1/ki, |E|^2 = 1e16 at w -> 0)
+        for (kp, ki, b) in [
+            (1.0, 0.5, 1.0),
+            (1.0, 0.5, 0.5),
+            (0.4, 2.0, 0.0),
+            (1.0, 1e-8, 1.0),
+        ] {
             let c = Controller::parse(&format!("pid:kp={kp},ki={ki},kd=0,tf=0,b={b}")).unwrap();
             let (a1, a0) = (1.0 + kp, ki);
             let ise = |b1: f64, b0: f64| (b1 * b1 * a0 + b0 * b0) / (2.0 * a0 * a1);
