@@ -1790,12 +1790,8 @@ mod tests {
         );
     }
 
-    /// The residual of an inner-loop record (the model's inner loop under the recorded relay
-    /// output): at the floor for the true model, for a record from t = 0 and the same record
-    /// from t = 100 s.
-    #[test]
-    fn the_residual_of_an_inner_loop_record() {
-        use super::super::identify::tests::settings;
+    /// exp(-0.4s)/(s-1) under a biased relay (1.2, -0.8), 30 s at dt = 0.01.
+    fn unstable_fopdt_relay() -> (Plant, RelayExperiment) {
         let g = Plant::parse("exp(-0.4s)/(s-1)").unwrap();
         let e = RelayExperiment {
             relay: Relay {
@@ -1811,6 +1807,16 @@ mod tests {
             seed: 1,
             load: None,
         };
+        (g, e)
+    }
+
+    /// The residual of an inner-loop record (the model's inner loop under the recorded relay
+    /// output): at the floor for the true model, for a record from t = 0 and the same record
+    /// from t = 100 s.
+    #[test]
+    fn the_residual_of_an_inner_loop_record() {
+        use super::super::identify::tests::settings;
+        let (g, e) = unstable_fopdt_relay();
         let rec = crate::sim::inner::inner_relay_experiment(&g, &e, 2.0).unwrap();
         let o = IdentOptions {
             inner_gain: Some(2.0),
@@ -1833,5 +1839,31 @@ mod tests {
             assert!(res.method.contains("inner loop"), "{}", res.method);
             assert!(res.data_used < 1e-6, "t0 {t0}: {res:?}");
         }
+    }
+
+    /// The residual of an unstable model on a plain relay record (no inner loop) comes from
+    /// one-period segments, each from its best-fitting initial state: at the floor for the true
+    /// model of exp(-0.4s)/(s-1) (theta/tau < ln 2: the relay holds it), where the open-loop
+    /// response from rest would drift off as e^t.
+    #[test]
+    fn the_residual_of_an_unstable_model_by_segments() {
+        use super::super::identify::tests::settings;
+        let (g, e) = unstable_fopdt_relay();
+        let rec = crate::sim::relay::relay_experiment(&g, &e).unwrap();
+        let x = Experiment {
+            t: rec.t.clone(),
+            u: rec.u.clone(),
+            y: rec.y.clone(),
+            switches: rec.switches.clone(),
+            dt: 0.01,
+            hysteresis: None,
+            square: None,
+        };
+        let (s, o) = (settings(Some(1), None), IdentOptions::default());
+        let mut r = super::super::identify_with(&x, &s, &o).unwrap();
+        r.plant = g.clone();
+        let res = residual(&x, &r, &s, &o);
+        assert!(res.method.contains("one-period segments"), "{}", res.method);
+        assert!(res.data_used < 1e-6, "{res:?}");
     }
 }
