@@ -352,7 +352,12 @@ fn segment_response(x: &Experiment, model: &Plant, period: f64, from: usize) -> 
     let mut out = vec![f64::NAN; x.t.len()];
     let mut a = from;
     while a + 1 < x.t.len() {
-        let b = (a + len).min(x.t.len());
+        // a last piece of one sample joins this segment (alone it would stay NaN)
+        let b = if a + len + 1 >= x.t.len() {
+            x.t.len()
+        } else {
+            a + len
+        };
         let ts = &x.t[a..b];
         let forced = simulate_input(model, &x.switches, ts, &vec![0.0; n]);
         let free: Vec<Vec<f64>> = (0..n)
@@ -1810,6 +1815,22 @@ mod tests {
         (g, e)
     }
 
+    /// The plain relay record of [`unstable_fopdt_relay`] (3001 samples from t = 0).
+    fn unstable_fopdt_record() -> (Plant, Experiment) {
+        let (g, e) = unstable_fopdt_relay();
+        let rec = crate::sim::relay::relay_experiment(&g, &e).unwrap();
+        let x = Experiment {
+            t: rec.t,
+            u: rec.u,
+            y: rec.y,
+            switches: rec.switches,
+            dt: 0.01,
+            hysteresis: None,
+            square: None,
+        };
+        (g, x)
+    }
+
     /// The residual of an inner-loop record (the model's inner loop under the recorded relay
     /// output): at the floor for the true model, for a record from t = 0 and the same record
     /// from t = 100 s.
@@ -1848,22 +1869,24 @@ mod tests {
     #[test]
     fn the_residual_of_an_unstable_model_by_segments() {
         use super::super::identify::tests::settings;
-        let (g, e) = unstable_fopdt_relay();
-        let rec = crate::sim::relay::relay_experiment(&g, &e).unwrap();
-        let x = Experiment {
-            t: rec.t.clone(),
-            u: rec.u.clone(),
-            y: rec.y.clone(),
-            switches: rec.switches.clone(),
-            dt: 0.01,
-            hysteresis: None,
-            square: None,
-        };
+        let (g, x) = unstable_fopdt_record();
         let (s, o) = (settings(Some(1), None), IdentOptions::default());
         let mut r = super::super::identify_with(&x, &s, &o).unwrap();
         r.plant = g.clone();
         let res = residual(&x, &r, &s, &o);
         assert!(res.method.contains("one-period segments"), "{}", res.method);
         assert!(res.data_used < 1e-6, "{res:?}");
+    }
+
+    /// One-period segments tile the whole record: a record of 3 segments and 1 sample (3001
+    /// samples, segments of 1000) leaves no sample undefined, and the true model's segments
+    /// reproduce the record.
+    #[test]
+    fn segments_cover_a_record_to_its_last_sample() {
+        let (g, x) = unstable_fopdt_record();
+        assert_eq!(x.t.len(), 3001);
+        let yh = segment_response(&x, &g, 10.0, 0);
+        assert!(yh.iter().all(|v| v.is_finite()));
+        assert!(nrms(&x.y, &yh) < 1e-6, "{}", nrms(&x.y, &yh));
     }
 }
