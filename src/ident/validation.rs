@@ -1815,6 +1815,18 @@ mod tests {
         (g, e)
     }
 
+    /// The residual of the record's own plant `g`, put in place of the fitted model.
+    fn true_model_residual(
+        g: &Plant,
+        x: &Experiment,
+        s: &IdentSettings,
+        o: &IdentOptions,
+    ) -> Residual {
+        let mut r = super::super::identify_with(x, s, o).unwrap();
+        r.plant = g.clone();
+        residual(x, &r, s, o)
+    }
+
     /// The plain relay record of [`unstable_fopdt_relay`] (3001 samples from t = 0).
     fn unstable_fopdt_record() -> (Plant, Experiment) {
         let (g, e) = unstable_fopdt_relay();
@@ -1854,9 +1866,7 @@ mod tests {
                 hysteresis: None,
                 square: None,
             };
-            let mut r = super::super::identify_with(&x, &s, &o).unwrap();
-            r.plant = g.clone();
-            let res = residual(&x, &r, &s, &o);
+            let res = true_model_residual(&g, &x, &s, &o);
             assert!(res.method.contains("inner loop"), "{}", res.method);
             assert!(res.data_used < 1e-6, "t0 {t0}: {res:?}");
         }
@@ -1871,9 +1881,7 @@ mod tests {
         use super::super::identify::tests::settings;
         let (g, x) = unstable_fopdt_record();
         let (s, o) = (settings(Some(1), None), IdentOptions::default());
-        let mut r = super::super::identify_with(&x, &s, &o).unwrap();
-        r.plant = g.clone();
-        let res = residual(&x, &r, &s, &o);
+        let res = true_model_residual(&g, &x, &s, &o);
         assert!(res.method.contains("one-period segments"), "{}", res.method);
         assert!(res.data_used < 1e-6, "{res:?}");
     }
