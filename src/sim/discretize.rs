@@ -97,12 +97,14 @@ pub fn cubic_hold(a: &DMatrix<f64>, b: &DMatrix<f64>, h: f64) -> CubicHold {
 
 /// Monomial coefficients of the cubic Hermite interpolant on `[0, h]`.
 pub fn hermite(p0: f64, m0: f64, p1: f64, m1: f64, h: f64) -> [f64; 4] {
-    let d = (p1 - p0) / h;
+    // one division (a simulation step evaluates this once or more)
+    let inv = 1.0 / h;
+    let d = (p1 - p0) * inv;
     [
         p0,
         m0,
-        (3.0 * d - 2.0 * m0 - m1) / h,
-        (m0 + m1 - 2.0 * d) / (h * h),
+        (3.0 * d - 2.0 * m0 - m1) * inv,
+        (m0 + m1 - 2.0 * d) * (inv * inv),
     ]
 }
 

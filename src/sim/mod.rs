@@ -9,12 +9,15 @@
 //! the stiff modes (derivative filter, fast lags) are exact. Delay-free loops are closed
 //! algebraically and propagated exactly (ZOH of the step inputs).
 //!
-//! The step is 1/20 of the fastest time scale: the delay, the plant's poles, and `20 Tf` of the
-//! derivative filter or of a fast controller pole (`2 Tf` for a set-point kick, `6 Tf` for any
-//! step into a plant of relative degree 0 or 1, whose y or dy/dt jumps), but not below
-//! `slow / 8e5` (`slow / 2e4` where the step cannot double). A delayed loop with the default
-//! step and horizon doubles it once `u` is smooth over the delay line (see
-//! `StepRun::may_double`), up to 1/20 of the slowest time scale.
+//! The base step is 1/20 of the fastest time scale: the delay, the plant's poles, and `20 Tf` of
+//! the derivative filter or of a fast controller pole (`2 Tf` for a set-point kick, `6 Tf` for
+//! any step into a plant of relative degree 0 or 1, whose y or dy/dt jumps), but not below
+//! `slow / 8e5` (`slow / 2e4` where the step cannot grow). A delayed loop with the default step
+//! and horizon takes steps of `2^level` base steps (see `StepRun::step_ticks`), up to the delay
+//! and 1/20 of the slowest time scale: the level rises where the latest `u` is one cubic over a
+//! doubled step to 1e-8 of its largest value, falls where the stretch of the delay line a step
+//! reads is not, and restarts at 0 where a jump or kink of `u` reaches the plant. The delay
+//! line is then a piecewise cubic with samples wherever a step ended.
 //!
 //! Inputs: a unit set-point step (`e = r - y`) or a unit load step at the plant input
 //! (`y = G (u + d)`, `r = 0`, `e = -y`). Metrics: ISE, IAE, ITAE (Simpson's rule on the Hermite
@@ -518,7 +521,8 @@ impl<'a> StepPlan<'a> {
             slow,
             stretch,
             max_steps,
-            line: DelayLine::new(nd),
+            line: DelayLine::new(nd, dt),
+            last_dt: dt,
             m: Metrics::default(),
         };
         let mut out = run.integrate();
@@ -528,8 +532,8 @@ impl<'a> StepPlan<'a> {
     }
 }
 
-/// Whether these settings let the step double once the loop is smooth (see
-/// `StepRun::may_double`).
+/// Whether these settings let the step grow once the loop is smooth (see
+/// `StepRun::step_ticks`).
 fn doubling_allowed(s: &SimSettings, limited: bool) -> bool {
     s.dt.is_none() && s.horizon.is_none() && s.noise_std == 0.0 && !limited
 }
@@ -640,9 +644,6 @@ struct LoopSystem {
     full: Flat,
     /// the half-step propagation, for a delay-free biproper loop's mid-step error
     half: Option<Flat>,
-    /// the run's system matrices (the propagation of a doubled step is made from them)
-    a_run: DMatrix<f64>,
-    b_used: DMatrix<f64>,
     /// `y' = cpa_run . z + sum cpb_run[jj] v[used[jj]] + dp w'`
     cpa_run: Vec<f64>,
     cpb_run: Vec<f64>,
@@ -756,8 +757,6 @@ impl LoopSystem {
             used,
             full,
             half,
-            a_run,
-            b_used,
             cpa_run,
             cpb_run,
             cpa: plant.a.transpose() * cp,
@@ -798,13 +797,17 @@ impl LoopSystem {
     }
 }
 
-/// The delay line: the controller output `u` and `du/dt` at the samples, left and right limits.
-/// A ring of the last `nd + 2` samples or more (a power of two): a step reads only the samples
-/// `k - nd` and `k + 1 - nd` of a delay of `nd` steps.
+/// The delay line: the controller output `u` and `du/dt` at the samples (left and right
+/// limits), each at a whole tick of the base step (`t = tick dt`). Between two samples `u` is
+/// their cubic Hermite interpolant, so the line is a piecewise cubic that a step a delay later
+/// reads over any part of one piece exactly. Samples older than two delays are dropped.
 struct DelayLine {
-    /// `[u_minus, u_plus, du_minus, du_plus]` by sample, modulo the ring's length
-    ring: Vec<[f64; 4]>,
-    pushed: usize,
+    /// `(tick, [u_minus, u_plus, du_minus, du_plus])`, by increasing tick
+    buf: std::collections::VecDeque<(i64, [f64; 4])>,
+    /// the index of the last sample at or before the delayed position (it only moves forward)
+    cursor: usize,
+    dt: f64,
+    nd: i64,
 }
 
 /// The columns of a [`DelayLine`] sample.
@@ -814,34 +817,120 @@ const DU_MINUS: usize = 2;
 const DU_PLUS: usize = 3;
 
 impl DelayLine {
-    fn new(nd: usize) -> DelayLine {
+    fn new(nd: usize, dt: f64) -> DelayLine {
         DelayLine {
-            // nd + 2 samples for a step, 2 (nd / 2 + 2) for doubling it
-            ring: vec![[0.0; 4]; (nd + 4).next_power_of_two()],
-            pushed: 0,
+            buf: std::collections::VecDeque::with_capacity(2 * nd + 8),
+            cursor: 0,
+            dt,
+            nd: nd as i64,
         }
     }
 
-    fn push(&mut self, sample: [f64; 4]) {
-        let mask = self.ring.len() - 1;
-        self.ring[self.pushed & mask] = sample;
-        self.pushed += 1;
-    }
-
-    /// The whole sample `i` (`i` among the ring's samples).
-    fn ring_at(&self, i: isize) -> [f64; 4] {
-        [U_MINUS, U_PLUS, DU_MINUS, DU_PLUS].map(|c| self.at(c, i))
-    }
-
-    /// Column `col` at sample `i` (zero before the start; `i` among the ring's samples).
-    fn at(&self, col: usize, i: isize) -> f64 {
-        if i >= 0 {
-            let i = i as usize;
-            debug_assert!(i < self.pushed && i + self.ring.len() >= self.pushed);
-            self.ring[i & (self.ring.len() - 1)][col]
-        } else {
-            0.0
+    fn push(&mut self, tick: i64, sample: [f64; 4]) {
+        debug_assert!(self.buf.back().is_none_or(|&(t, _)| t < tick));
+        self.buf.push_back((tick, sample));
+        // keep two delays (the smoothness test of the latest steps reaches that far back)
+        let keep_from = tick - 2 * self.nd - 2;
+        while self.buf.len() > 2 && self.buf[1].0 <= keep_from && self.cursor > 0 {
+            self.buf.pop_front();
+            self.cursor -= 1;
         }
+    }
+
+    /// The index of the last sample at or before `a` (`a` at or after the first sample), searched
+    /// from the latest sample back (the smoothness test of the latest steps looks a few back).
+    fn index_at(&self, a: i64) -> usize {
+        let mut i = self.buf.len() - 1;
+        while self.buf[i].0 > a {
+            i -= 1;
+        }
+        i
+    }
+
+    /// Move the cursor to the last sample at or before the delayed position `a >= 0`, and return
+    /// it with the tick of the next sample (the end of the piece `a` lies in).
+    fn seek(&mut self, a: i64) -> (usize, i64) {
+        while self.cursor + 1 < self.buf.len() && self.buf[self.cursor + 1].0 <= a {
+            self.cursor += 1;
+        }
+        let next = self.buf.get(self.cursor + 1).map_or(i64::MAX, |&(t, _)| t);
+        (self.cursor, next)
+    }
+
+    /// `u` and `du/dt` at tick `a` (its left limit if `left`), from the last sample `i` at or
+    /// before it: the sample itself, or the cubic of the piece from `i` to `i + 1`; zero before
+    /// the start.
+    fn value(&self, i: usize, a: i64, left: bool) -> (f64, f64) {
+        if a < 0 || (a == 0 && left) {
+            return (0.0, 0.0);
+        }
+        let (ti, si) = self.buf[i];
+        if ti == a {
+            return if left {
+                (si[U_MINUS], si[DU_MINUS])
+            } else {
+                (si[U_PLUS], si[DU_PLUS])
+            };
+        }
+        let (tj, sj) = self.buf[i + 1];
+        let c = discretize::hermite(
+            si[U_PLUS],
+            si[DU_PLUS],
+            sj[U_MINUS],
+            sj[DU_MINUS],
+            (tj - ti) as f64 * self.dt,
+        );
+        let s = (a - ti) as f64 * self.dt;
+        (
+            c[0] + s * (c[1] + s * (c[2] + s * c[3])),
+            c[1] + s * (2.0 * c[2] + 3.0 * s * c[3]),
+        )
+    }
+
+    /// `u` and `du/dt` at a tick at or after the delayed position (found from the cursor on).
+    fn value_ahead(&self, a: i64, left: bool) -> (f64, f64) {
+        if a < 0 || (a == 0 && left) {
+            return (0.0, 0.0);
+        }
+        let mut i = self.cursor;
+        while i + 1 < self.buf.len() && self.buf[i + 1].0 <= a {
+            i += 1;
+        }
+        self.value(i, a, left)
+    }
+
+    /// Whether a sample at tick `a` is a jump or a kink of `u`.
+    fn breaks_at(&self, i: usize, a: i64) -> bool {
+        let (ti, si) = self.buf[i];
+        ti == a && (si[U_MINUS] != si[U_PLUS] || si[DU_MINUS] != si[DU_PLUS])
+    }
+
+    /// Whether one cubic Hermite interpolant over the ticks `[a, b]` (`0 <= a < b`, both at or
+    /// before the latest sample), from the line's values and slopes at its ends, meets every
+    /// sample inside within `tol` and no sample inside is a jump: a step over `[a, b]` fed that
+    /// cubic then adds at most `tol` of interpolation error.
+    fn one_cubic(&self, a: i64, b: i64, tol: f64) -> bool {
+        self.one_cubic_from(self.index_at(a), a, b, tol)
+    }
+
+    /// [`DelayLine::one_cubic`] with the last sample `i` at or before `a` known.
+    fn one_cubic_from(&self, i: usize, a: i64, b: i64, tol: f64) -> bool {
+        let (p0, m0) = self.value(i, a, false);
+        let mut j = i;
+        while j + 1 < self.buf.len() && self.buf[j + 1].0 <= b {
+            j += 1;
+        }
+        let (p1, m1) = self.value(j, b, true);
+        let c = discretize::hermite(p0, m0, p1, m1, (b - a) as f64 * self.dt);
+        (i + 1..=j).all(|q| {
+            let (tq, sq) = self.buf[q];
+            if tq >= b {
+                return true;
+            }
+            let s = (tq - a) as f64 * self.dt;
+            let v = c[0] + s * (c[1] + s * (c[2] + s * c[3]));
+            sq[U_MINUS] == sq[U_PLUS] && (v - sq[U_PLUS]).abs() <= tol
+        })
     }
 }
 
@@ -928,9 +1017,17 @@ impl Metrics {
         }
     }
 
-    /// Simpson's rule over one step for the error integrals (exact across a sign change of e
-    /// for IAE and ITAE).
-    fn add_step(&mut self, t: f64, dt: f64, e: f64, e_mid: f64, e_end: f64, tise_power: u32) {
+    /// Simpson's rule over one step for the error integrals; across a sign change of e, IAE and
+    /// ITAE integrate `|e|` exactly for the step's model of e: the cubic Hermite interpolant of
+    /// the values and slopes `slopes` at its ends, or the parabola through `e`, `e_mid`, `e_end`.
+    fn add_step(
+        &mut self,
+        t: f64,
+        dt: f64,
+        (e, e_mid, e_end): (f64, f64, f64),
+        slopes: Option<(f64, f64)>,
+        tise_power: u32,
+    ) {
         self.ise += dt / 6.0 * (e * e + 4.0 * e_mid * e_mid + e_end * e_end);
         if tise_power > 0 {
             let kp = tise_power as i32;
@@ -944,9 +1041,22 @@ impl Metrics {
             self.itae += dt / 6.0
                 * (t * e.abs() + 4.0 * (t + 0.5 * dt) * e_mid.abs() + (t + dt) * e_end.abs());
         } else {
-            let hh = 0.5 * dt;
-            self.iae += abs_integral(e, e_mid, hh) + abs_integral(e_mid, e_end, hh);
-            self.itae += t_abs_integral(t, e, e_mid, hh) + t_abs_integral(t + hh, e_mid, e_end, hh);
+            // e(t + s dt) = p(s), s in [0, 1]
+            let p = match slopes {
+                Some((d0, d1)) => {
+                    let c = discretize::hermite(e, d0, e_end, d1, dt);
+                    [c[0], c[1] * dt, c[2] * dt * dt, c[3] * dt * dt * dt]
+                }
+                None => [
+                    e,
+                    4.0 * e_mid - 3.0 * e - e_end,
+                    2.0 * (e_end - 2.0 * e_mid + e),
+                    0.0,
+                ],
+            };
+            let (a0, a1) = abs_moments(&p);
+            self.iae += dt * a0;
+            self.itae += dt * (t * a0 + dt * a1);
         }
     }
 
@@ -1034,7 +1144,17 @@ struct StepRun<'p> {
     stretch: f64,
     max_steps: usize,
     line: DelayLine,
+    /// the length of the latest step (s)
+    last_dt: f64,
     m: Metrics,
+}
+
+/// The step level of a run: steps of `2^level` base steps.
+struct Stepper {
+    level: u32,
+    /// steps taken at this level
+    at_level: usize,
+    max_level: u32,
 }
 
 /// The loop's signals at a sample: the delayed plant input `w` (right limit) and its slope, the
@@ -1049,7 +1169,7 @@ struct Sample {
 
 impl StepRun<'_> {
     /// The load step at the plant input after the delay line: zero before `t = 0+`.
-    fn d_at(&self, i: isize, left: bool) -> f64 {
+    fn d_at(&self, i: i64, left: bool) -> f64 {
         if i < 0 || (i == 0 && left) {
             0.0
         } else {
@@ -1082,9 +1202,9 @@ impl StepRun<'_> {
             / sys.den_alg
     }
 
-    /// The signals at sample `k` (state `z`, noise `nk`, the previous noise sample `n_prev`); a
+    /// The signals at tick `k` (state `z`, noise `nk`, the previous noise sample `n_prev`); a
     /// delayed loop also pushes the controller output onto the delay line.
-    fn sample(&mut self, k: usize, z: &DVector<f64>, nk: f64, n_prev: f64) -> Sample {
+    fn sample(&mut self, k: i64, z: &DVector<f64>, nk: f64, n_prev: f64) -> Sample {
         if !self.sys.delayed {
             let w = self.w_algebraic(z, nk);
             let y = self.plant.c.dot(&z.rows(0, self.sys.np)) + self.plant.d * w;
@@ -1096,9 +1216,11 @@ impl StepRun<'_> {
                 aw: 0.0,
             };
         }
-        let idx = k as isize - self.nd as isize;
-        let w_plus = self.line.at(U_PLUS, idx) + self.d_at(idx, false);
-        let dw_plus = self.line.at(DU_PLUS, idx);
+        let idx = k - self.nd as i64;
+        let i = if idx >= 0 { self.line.seek(idx).0 } else { 0 };
+        let (u_del, du_del) = self.line.value(i, idx, false);
+        let w_plus = u_del + self.d_at(idx, false);
+        let dw_plus = du_del;
         let (y, v, dv) = self.ctrl_out(z, w_plus, dw_plus, self.r_val, nk);
         let (u, du, aw) = match self.ctrl.limits {
             Some((lo, hi)) if v < lo || v > hi => {
@@ -1111,14 +1233,12 @@ impl StepRun<'_> {
         // t = 0, the delayed load step (idx = 0), a delayed jump or kink of u (a biproper
         // plant or a derivative action passes the jumps of w on to u, a delay later), every
         // noise sample
-        let delayed_jump = idx > 0
-            && (self.line.at(U_MINUS, idx) != self.line.at(U_PLUS, idx)
-                || self.line.at(DU_MINUS, idx) != self.line.at(DU_PLUS, idx));
+        let delayed_jump = idx > 0 && self.line.breaks_at(i, idx);
         let (u_m, du_m) = if k == 0 || idx == 0 || delayed_jump || self.s.noise_std > 0.0 {
             let r_prev = if k == 0 { 0.0 } else { self.r_val };
-            let w_minus = self.line.at(U_MINUS, idx) + self.d_at(idx, true);
-            let dw_minus = self.line.at(DU_MINUS, idx);
-            let (_, v_m, dv_m) = self.ctrl_out(z, w_minus, dw_minus, r_prev, n_prev);
+            let (um_del, dum_del) = self.line.value(i, idx, true);
+            let w_minus = um_del + self.d_at(idx, true);
+            let (_, v_m, dv_m) = self.ctrl_out(z, w_minus, dum_del, r_prev, n_prev);
             match self.ctrl.limits {
                 Some((lo, hi)) if v_m < lo || v_m > hi => (v_m.clamp(lo, hi), 0.0),
                 _ => (v_m, dv_m),
@@ -1131,7 +1251,7 @@ impl StepRun<'_> {
         pushed[U_PLUS] = u;
         pushed[DU_MINUS] = du_m;
         pushed[DU_PLUS] = du;
-        self.line.push(pushed);
+        self.line.push(k, pushed);
         Sample {
             w_plus,
             dw_plus,
@@ -1143,7 +1263,7 @@ impl StepRun<'_> {
 
     /// Record the sample and update the running metrics; true when the run ends here.
     fn observe(&mut self, t: f64, k: usize, e: f64, y: f64, u_p: f64, e_before: f64) -> bool {
-        let (s, r_val, dt) = (self.s, self.r_val, self.dt);
+        let (s, r_val, dt) = (self.s, self.r_val, self.last_dt);
         if s.record {
             let tr = &mut self.m.trace;
             tr.t.push(t);
@@ -1163,13 +1283,14 @@ impl StepRun<'_> {
         if self.input == StepInput::Setpoint && m.rise90.is_none() && y >= 0.9 * r_val {
             m.rise90 = Some(t);
         }
-        let slope = m.prev_e.map(|pe| (e - pe).abs() / dt).unwrap_or(0.0);
+        // the slope test |de/dt| slow > threshold peak, without a division
+        let change = m.prev_e.map(|pe| (e - pe).abs()).unwrap_or(0.0);
         let threshold = if s.screening {
             SCREENING_TOLERANCE
         } else {
             QUIET
         };
-        if e.abs() > threshold * m.peak_e || slope * self.slow > threshold * m.peak_e {
+        if e.abs() > threshold * m.peak_e || change * self.slow > threshold * m.peak_e * dt {
             m.last_violation = t;
         }
         let outside = match self.input {
@@ -1190,80 +1311,88 @@ impl StepRun<'_> {
         false
     }
 
-    /// Whether the step may double: a delayed loop with the default step and horizon (no noise,
-    /// no output limits; a recorded trace then has the doubled steps' times), an even number of steps per delay, a doubled step below
-    /// `slow / MIN_STEPS_PER_SLOW`, and the controller output so smooth over the delay line
-    /// that the cubic Hermite interpolant over two steps misses every sample between them by at
-    /// most `DOUBLING_TOLERANCE` of the largest |u| so far. That interpolant is exactly what a
-    /// doubled step feeds the plant, so the test measures the error it would add.
-    fn may_double(&self) -> bool {
-        if !self.sys.delayed
-            || !doubling_allowed(self.s, self.ctrl.limits.is_some())
-            || self.nd < 2
-            || !self.nd.is_multiple_of(2)
-            || 2.0 * self.dt * MIN_STEPS_PER_SLOW > self.slow
+    /// The largest step level of this run: steps of `2^level` ticks grow only in a delayed loop
+    /// with the default step and horizon (no noise, no output limits), up to the delay itself
+    /// and `slow / MIN_STEPS_PER_SLOW`.
+    fn max_level(&self) -> u32 {
+        if !self.sys.delayed || !doubling_allowed(self.s, self.ctrl.limits.is_some()) {
+            return 0;
+        }
+        let mut level = 0;
+        while (2usize << level) <= self.nd
+            && (2u64 << level) as f64 * self.dt * MIN_STEPS_PER_SLOW <= self.slow
         {
-            return false;
+            level += 1;
         }
-        let line = &self.line;
-        // the next sample is `k = pushed`; the doubled line keeps the samples k - 2j, j = 1..keep
-        let k = line.pushed as isize;
-        let keep = (self.nd / 2 + 2) as isize;
-        let first = k - 2 * keep;
-        if first <= 2 || (2 * keep) as usize > line.ring.len() {
-            return false;
+        level
+    }
+
+    /// The length in ticks of the step from tick `k` (after its sample), `2^level`. The level
+    /// falls back to 0 where a jump or kink of `u` (or the load step) reaches the plant, rises
+    /// by one after four steps at a level when the latest two double steps of `u` are each one
+    /// cubic to within the tolerance (`DOUBLING_TOLERANCE` of the largest |u| so far: the error a
+    /// doubled step adds to the line), and falls until the delayed input over the step is one
+    /// piece of the delay line or one cubic to within the tolerance. That cubic is exactly what
+    /// the step feeds the plant, so the test measures the error it adds.
+    fn step_ticks(&self, k: i64, st: &mut Stepper) -> i64 {
+        if st.max_level == 0 {
+            return 1;
         }
-        let h = 2.0 * self.dt;
+        let a = k - self.nd as i64;
         let rel = if self.s.screening {
             SCREENING_TOLERANCE
         } else {
             DOUBLING_TOLERANCE
         };
         let tol = rel * self.m.u_scale.max(f64::MIN_POSITIVE);
-        let mut b = k - 2;
-        while b - 2 >= first {
-            let a = b - 2;
-            let (ua, dua) = (line.at(U_PLUS, a), line.at(DU_PLUS, a));
-            let (ub, dub) = (line.at(U_MINUS, b), line.at(DU_MINUS, b));
-            let mid = 0.5 * (ua + ub) + h * (dua - dub) / 8.0;
-            if (mid - line.at(U_PLUS, a + 1)).abs() > tol
-                || line.at(U_MINUS, a + 1) != line.at(U_PLUS, a + 1)
-            {
-                return false;
-            }
-            b -= 2;
+        if a == 0 || (a > 0 && self.line.breaks_at(self.line.cursor, a)) {
+            st.level = 0;
+            st.at_level = 0;
         }
-        true
+        if st.at_level >= 4 && st.level < st.max_level {
+            let h = 2i64 << st.level;
+            let recent = k >= 2 * h
+                && self.line.one_cubic(k - 2 * h, k - h, tol)
+                && self.line.one_cubic(k - h, k, tol);
+            if recent && self.delayed_fits(a, h, tol) {
+                st.level += 1;
+            }
+            // after a refusal, four more steps at this level before the next try
+            st.at_level = 0;
+        }
+        while st.level > 0 && !self.delayed_fits(a, 1 << st.level, tol) {
+            st.level -= 1;
+            st.at_level = 0;
+        }
+        st.at_level += 1;
+        1 << st.level
     }
 
-    /// Double the step at sample `k` (the next to be taken): every other sample of the delay
-    /// line, ending with the latest, becomes the new line, and the index moves on so that the
-    /// new line's samples all lie after the start (`k - nd >= 1`). Returns the new index.
-    fn double_step(&mut self, k: usize) -> usize {
-        let nd = self.nd / 2;
-        let old = &self.line;
-        let next = old.pushed as isize;
-        let keep = nd + 2;
-        let mut line = DelayLine::new(nd);
-        // the new index of the next sample: past the start by more than the line's length
-        let k_new = keep + nd + 2;
-        line.pushed = k_new - keep;
-        for j in (1..=keep).rev() {
-            line.push(old.ring_at(next - 2 * j as isize));
+    /// Whether a step of `h` ticks may read the delay line from tick `a` on: before the start it
+    /// must end at the start at the latest, after it the stretch must lie in one piece of the line
+    /// or be one cubic to within `tol`.
+    fn delayed_fits(&self, a: i64, h: i64, tol: f64) -> bool {
+        if a < 0 {
+            return a + h <= 0;
         }
-        debug_assert_eq!(line.pushed, k_new);
-        let _ = k;
-        self.line = line;
-        self.nd = nd;
-        self.dt *= 2.0;
-        k_new
+        let next = self
+            .line
+            .buf
+            .get(self.line.cursor + 1)
+            .map_or(i64::MAX, |&(t, _)| t);
+        a + h <= next || self.line.one_cubic_from(self.line.cursor, a, a + h, tol)
     }
 
     /// Step until settled, the horizon or divergence.
     fn integrate(&mut self) -> EndOfRun {
         let (sys, r_val) = (self.sys, self.r_val);
-        let mut doubled: Option<Flat> = None;
-        let mut next_check = self.nd + 8;
+        let mut st = Stepper {
+            level: 0,
+            at_level: 0,
+            max_level: self.max_level(),
+        };
+        // the propagation over `2^level` base steps, made when first needed
+        let mut longer: Vec<Option<Flat>> = (0..st.max_level).map(|_| None).collect();
         let mut t = 0.0;
         let plant: &StateSpace = self.plant;
         let (cp, dp) = (&plant.c, plant.d);
@@ -1273,23 +1402,10 @@ impl StepRun<'_> {
         let mut z_next = DVector::<f64>::zeros(sys.n);
         let mut n_prev = 0.0;
         let mut prev_slope_e = 0.0;
-        let mut k = 0usize;
+        let mut k = 0i64;
         let t_end;
         let mut steps = 0usize;
         loop {
-            if steps >= next_check {
-                next_check = steps + (self.nd / 2).max(8);
-                if self.may_double() {
-                    k = self.double_step(k);
-                    doubled = Some(Flat::new(&discretize::cubic_hold(
-                        &sys.a_run,
-                        &sys.b_used,
-                        self.dt,
-                    )));
-                }
-            }
-            let dt = self.dt;
-            let full = doubled.as_ref().unwrap_or(&sys.full);
             let nk = if self.s.noise_std > 0.0 {
                 self.s.noise_std * noise.gaussian()
             } else {
@@ -1307,11 +1423,28 @@ impl StepRun<'_> {
                 break;
             }
             prev_slope_e = e;
+            let ticks = self.step_ticks(k, &mut st);
+            let dt = ticks as f64 * self.dt;
+            for l in 1..=st.level as usize {
+                if longer[l - 1].is_none() {
+                    let shorter = if l == 1 {
+                        &sys.full
+                    } else {
+                        longer[l - 2].as_ref().unwrap()
+                    };
+                    longer[l - 1] =
+                        Some(shorter.doubled(0.5 * dt / (1 << (st.level as usize - l)) as f64));
+                }
+            }
+            let full = match st.level {
+                0 => &sys.full,
+                l => longer[l as usize - 1].as_ref().unwrap(),
+            };
             // propagate one step (and to its midpoint, for Simpson's rule)
             let (coef, v0) = if sys.delayed {
-                let idx1 = k as isize + 1 - self.nd as isize;
-                let p1 = self.line.at(U_MINUS, idx1) + self.d_at(idx1, true);
-                let m1 = self.line.at(DU_MINUS, idx1);
+                let idx1 = k + ticks - self.nd as i64;
+                let (u1, m1) = self.line.value_ahead(idx1, true);
+                let p1 = u1 + self.d_at(idx1, true);
                 (
                     discretize::hermite(smp.w_plus, smp.dw_plus, p1, m1, dt),
                     [0.0, r_val, nk, smp.aw],
@@ -1360,7 +1493,8 @@ impl StepRun<'_> {
             if !self.m.end_inside && e_end.abs() <= band {
                 self.m.last_outside_band = t + band_exit(e, e_mid, e_end, band, dt);
             }
-            self.m.add_step(t, dt, e, e_mid, e_end, self.s.tise_power);
+            self.m
+                .add_step(t, dt, (e, e_mid, e_end), slopes, self.s.tise_power);
             // the largest y inside the step (only a set-point step reports it, as the overshoot)
             if self.input == StepInput::Setpoint {
                 match slopes {
@@ -1370,9 +1504,10 @@ impl StepRun<'_> {
             }
             std::mem::swap(&mut z, &mut z_next);
             n_prev = nk;
-            k += 1;
+            k += ticks;
             steps += 1;
             t += dt;
+            self.last_dt = dt;
         }
         if self.s.horizon.is_some() {
             self.m.settled = t_end - self.m.last_violation >= self.stretch;
@@ -1406,23 +1541,6 @@ fn band_exit(e0: f64, em: f64, e1: f64, band: f64, dt: f64) -> f64 {
     0.5 * (a + b) * dt
 }
 
-/// `int t |e|` over a step starting at `t0` with `e` linear.
-fn t_abs_integral(t0: f64, a: f64, b: f64, dt: f64) -> f64 {
-    if a * b >= 0.0 {
-        // exact for linear e of one sign: int (t0 + s)(a + (b-a)s/dt) ds
-        let (a, b) = (a.abs(), b.abs());
-        t0 * 0.5 * dt * (a + b) + dt * dt * (a / 6.0 + b / 3.0)
-    } else {
-        let sz = dt * a.abs() / (a.abs() + b.abs());
-        let (a_, b_) = (a.abs(), b.abs());
-        // two triangles: [0, sz] from a to 0 and [sz, dt] from 0 to b
-        t0 * 0.5 * sz * a_
-            + sz * sz * a_ / 6.0
-            + (t0 + sz) * 0.5 * (dt - sz) * b_
-            + (dt - sz) * (dt - sz) * b_ / 3.0
-    }
-}
-
 /// Row-major copies of the propagation matrices for the inner loop.
 struct Flat {
     phi: Vec<f64>,
@@ -1442,13 +1560,108 @@ impl Flat {
     }
 }
 
-/// `int |e|` over a step with `e` linear, exact across a sign change.
-fn abs_integral(a: f64, b: f64, dt: f64) -> f64 {
-    if a * b >= 0.0 {
-        0.5 * dt * (a.abs() + b.abs())
-    } else {
-        0.5 * dt * (a * a + b * b) / (a.abs() + b.abs())
+impl Flat {
+    /// The propagation over `2 h` from this one over `h`: `phi(2h) = phi(h)^2`,
+    /// `g0(2h) = (phi(h) + I) g0(h)` and, splitting `int_0^2h e^{A(2h-s)} b s^j ds` at `h`,
+    /// `gw_j(2h) = phi(h) gw_j(h) + sum_{i<=j} C(j,i) h^(j-i) gw_i(h)` (exact; no second
+    /// matrix exponential).
+    fn doubled(&self, h: f64) -> Flat {
+        let n = self.gw[0].len();
+        let apply = |v: &[f64]| -> Vec<f64> {
+            (0..n)
+                .map(|i| (0..n).map(|k| self.phi[i * n + k] * v[k]).sum())
+                .collect()
+        };
+        let phi = (0..n * n)
+            .map(|ik| {
+                let (i, k) = (ik / n, ik % n);
+                (0..n)
+                    .map(|q| self.phi[i * n + q] * self.phi[q * n + k])
+                    .sum()
+            })
+            .collect();
+        let binom = [
+            [1.0, 0.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0, 0.0],
+            [1.0, 2.0, 1.0, 0.0],
+            [1.0, 3.0, 3.0, 1.0],
+        ];
+        let gw = [0, 1, 2, 3].map(|j| {
+            let mut v = apply(&self.gw[j]);
+            for (i, c) in binom[j].iter().enumerate().take(j + 1) {
+                let f = c * h.powi((j - i) as i32);
+                for (vq, g) in v.iter_mut().zip(&self.gw[i]) {
+                    *vq += f * g;
+                }
+            }
+            v
+        });
+        let g0 = self
+            .g0
+            .iter()
+            .map(|g| apply(g).iter().zip(g).map(|(a, b)| a + b).collect())
+            .collect();
+        Flat { phi, gw, g0 }
     }
+}
+
+/// `int_0^1 |p(s)| ds` and `int_0^1 s |p(s)| ds` for the cubic `p(s) = sum p_j s^j`: the
+/// polynomial's own integrals between its roots in (0, 1), each root bisected on a monotone
+/// piece (between the roots of `p'`).
+fn abs_moments(p: &[f64; 4]) -> (f64, f64) {
+    let at = |s: f64| p[0] + s * (p[1] + s * (p[2] + s * p[3]));
+    let int0 = |s: f64| s * (p[0] + s * (p[1] / 2.0 + s * (p[2] / 3.0 + s * p[3] / 4.0)));
+    let int1 = |s: f64| s * s * (p[0] / 2.0 + s * (p[1] / 3.0 + s * (p[2] / 4.0 + s * p[3] / 5.0)));
+    // the monotone pieces of p on [0, 1]
+    let mut knots = vec![0.0];
+    let (qa, qb, qc) = (3.0 * p[3], 2.0 * p[2], p[1]);
+    let mut crit: Vec<f64> = if qa == 0.0 {
+        if qb != 0.0 {
+            vec![-qc / qb]
+        } else {
+            vec![]
+        }
+    } else {
+        let disc = qb * qb - 4.0 * qa * qc;
+        if disc > 0.0 {
+            let q = -0.5 * (qb + qb.signum() * disc.sqrt());
+            let mut v = vec![q / qa];
+            if q != 0.0 {
+                v.push(qc / q);
+            }
+            v
+        } else {
+            vec![]
+        }
+    };
+    crit.retain(|s| *s > 0.0 && *s < 1.0);
+    crit.sort_by(f64::total_cmp);
+    knots.extend(crit);
+    knots.push(1.0);
+    let mut roots = vec![0.0];
+    for w in knots.windows(2) {
+        let (mut a, mut b) = (w[0], w[1]);
+        let fa = at(a);
+        if fa == 0.0 || fa * at(b) >= 0.0 {
+            continue;
+        }
+        for _ in 0..60 {
+            let m = 0.5 * (a + b);
+            if at(m) * fa > 0.0 {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        roots.push(0.5 * (a + b));
+    }
+    roots.push(1.0);
+    roots.windows(2).fold((0.0, 0.0), |(s0, s1), w| {
+        (
+            s0 + (int0(w[1]) - int0(w[0])).abs(),
+            s1 + (int1(w[1]) - int1(w[0])).abs(),
+        )
+    })
 }
 
 #[cfg(test)]
@@ -1534,5 +1747,120 @@ mod doubling_tests {
         let mut m = Metrics::default();
         m.peak_inside(0.0, 0.5, 1.0);
         assert_eq!(m.y_max, None);
+    }
+}
+
+#[cfg(test)]
+mod adaptive_tests {
+    use super::*;
+
+    #[test]
+    fn a_doubled_propagation_is_the_exponential_over_twice_the_step() {
+        // a stiff lightly damped 4-state system with two inputs, against Van Loan at 2h directly
+        let a = DMatrix::from_row_slice(
+            4,
+            4,
+            &[
+                -0.3, 1.0, 0.0, 0.2, -4.0, -0.1, 0.5, 0.0, 0.0, 0.3, -50.0, 1.0, 0.1, 0.0, 2.0,
+                -1.0,
+            ],
+        );
+        let b = DMatrix::from_row_slice(4, 2, &[1.0, 0.0, 0.5, -1.0, 0.0, 2.0, -0.3, 0.7]);
+        for h in [1e-3, 0.02, 0.3] {
+            let once = Flat::new(&discretize::cubic_hold(&a, &b, h)).doubled(h);
+            let direct = Flat::new(&discretize::cubic_hold(&a, &b, 2.0 * h));
+            let close = |x: &[f64], y: &[f64]| {
+                let scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                x.iter()
+                    .zip(y)
+                    .all(|(p, q)| (p - q).abs() <= 1e-12 * scale.max(1e-300))
+            };
+            assert!(close(&once.phi, &direct.phi), "phi at h = {h}");
+            for j in 0..4 {
+                assert!(close(&once.gw[j], &direct.gw[j]), "gw[{j}] at h = {h}");
+            }
+            for j in 0..2 {
+                assert!(close(&once.g0[j], &direct.g0[j]), "g0[{j}] at h = {h}");
+            }
+        }
+    }
+
+    /// `int_0^1 |p|` and `int_0^1 s |p|` by the midpoint rule on 2e6 cells.
+    fn abs_moments_by_quadrature(p: &[f64; 4]) -> (f64, f64) {
+        let n = 2_000_000;
+        (0..n).fold((0.0, 0.0), |(a0, a1), i| {
+            let s = (i as f64 + 0.5) / n as f64;
+            let v = (p[0] + s * (p[1] + s * (p[2] + s * p[3]))).abs() / n as f64;
+            (a0 + v, a1 + s * v)
+        })
+    }
+
+    #[test]
+    fn the_absolute_error_integrals_of_a_cubic_between_its_roots() {
+        // (s - 0.2)(s - 0.5)(s - 0.9): three roots inside; (s - 0.3)(s^2 + 1): one;
+        // 2 (s - 0.7)^2 - 0.1: two roots of a parabola; a linear crossing; no root at all
+        let cases: [[f64; 4]; 5] = [
+            [-0.09, 0.73, -1.6, 1.0],
+            [-0.3, 1.0, -0.3, 1.0],
+            [0.88, -2.8, 2.0, 0.0],
+            [1.0, -3.0, 0.0, 0.0],
+            [1.0, 0.5, -0.2, 0.1],
+        ];
+        for p in cases {
+            let (a0, a1) = abs_moments(&p);
+            let (q0, q1) = abs_moments_by_quadrature(&p);
+            assert!(
+                (a0 - q0).abs() < 1e-10 && (a1 - q1).abs() < 1e-10,
+                "{p:?}: {a0} {a1} against {q0} {q1}"
+            );
+        }
+        // closed form: int_0^1 |1 - 3 s| = 1/6 + 2/3, int_0^1 s |1 - 3 s| = 1/54 + (1/2 - 1 + 1/3 + 1/27)...
+        let (a0, _) = abs_moments(&[1.0, -3.0, 0.0, 0.0]);
+        assert!((a0 - 5.0 / 6.0).abs() < 1e-15, "{a0}");
+    }
+
+    #[test]
+    fn the_delay_line_is_a_piecewise_cubic_read_anywhere() {
+        // u(t) = 1 + 2 t - t^2 + 0.5 t^3 sampled at irregular ticks: every piece is the cubic itself
+        let dt = 0.01;
+        let u = |t: f64| 1.0 + 2.0 * t - t * t + 0.5 * t * t * t;
+        let du = |t: f64| 2.0 - 2.0 * t + 1.5 * t * t;
+        let mut line = DelayLine::new(64, dt);
+        for k in [0i64, 1, 3, 7, 8, 16, 24, 40] {
+            let t = k as f64 * dt;
+            line.push(k, [u(t), u(t), du(t), du(t)]);
+        }
+        for a in 0..=40i64 {
+            let t = a as f64 * dt;
+            let (v, d) = line.value(line.index_at(a), a, false);
+            assert!(
+                (v - u(t)).abs() < 1e-13 && (d - du(t)).abs() < 1e-12,
+                "tick {a}"
+            );
+        }
+        // before the start the line is zero, and the left limit at the start too
+        assert_eq!(line.value(0, -3, false), (0.0, 0.0));
+        assert_eq!(line.value(0, 0, true), (0.0, 0.0));
+        // a cubic is one cubic over any stretch; a sample moved by twice the tolerance is not
+        assert!(line.one_cubic(1, 40, 1e-12));
+        assert!(line.one_cubic(2, 23, 1e-12));
+        let mut bent = DelayLine::new(64, dt);
+        for k in [0i64, 8, 16, 24] {
+            let t = k as f64 * dt;
+            let bump = if k == 16 { 2e-9 } else { 0.0 };
+            bent.push(k, [u(t) + bump, u(t) + bump, du(t), du(t)]);
+        }
+        assert!(!bent.one_cubic(8, 24, 1e-9));
+        assert!(bent.one_cubic(8, 24, 3e-9));
+        // with the piece ends at 8 and 24 only, the stretch from 16 to 24 is one piece
+        assert!(bent.one_cubic(16, 24, 0.0));
+        // a jump inside is never one cubic; at an end it is the end's limit
+        let mut jump = DelayLine::new(64, dt);
+        jump.push(0, [0.0, 0.0, 0.0, 0.0]);
+        jump.push(4, [0.0, 1.0, 0.0, 0.0]);
+        jump.push(8, [1.0, 1.0, 0.0, 0.0]);
+        assert!(!jump.one_cubic(0, 8, 1.0));
+        assert!(jump.one_cubic(4, 8, 0.0));
+        assert!(jump.breaks_at(1, 4) && !jump.breaks_at(2, 8));
     }
 }

@@ -1,5 +1,6 @@
-//! The step doubling of the delayed-loop simulation (issue 12): once the controller output is
-//! smooth over the delay line, the step doubles. Checked against the Parseval ISE (an
+//! The step growth of the delayed-loop simulation (issue 12): steps of `2^level` base steps,
+//! the level rising where the controller output is smooth and falling where the stretch of the
+//! delay line a step reads is not (a kick's echo). Checked against the Parseval ISE (an
 //! independent frequency-domain integral) and against the same loop simulated with a fixed
 //! step a quarter of the first one (which never doubles), on loops outside the comfort zone:
 //! lightly damped, gain above 100, a tiny delay against slow lags, integrating, unstable,
@@ -7,7 +8,7 @@
 
 use crate::close;
 use loopstudio::analysis::{ise_parseval, StepInput};
-use loopstudio::controller::Controller;
+use loopstudio::controller::{Controller, Pid};
 use loopstudio::design::rules::{tune, Rule, TuneOptions, TuneOutcome};
 use loopstudio::model::Plant;
 use loopstudio::{simulate, SimSettings};
@@ -270,5 +271,74 @@ fn a_screening_run_is_cheaper_and_within_its_stated_accuracy() {
     assert!(
         2 * screening_steps < accurate_steps,
         "screening {screening_steps} steps against {accurate_steps}"
+    );
+}
+
+/// IAE, ISE and ITAE of the default run against a run at a quarter of its first step
+/// without step growth (fourth-order method: 256 times more accurate), and the steps.
+fn against_fine(g: &Plant, c: &Controller, input: StepInput) -> (f64, f64, f64, usize) {
+    let r = simulate(c, g, input, &SimSettings::default()).unwrap();
+    let fine = SimSettings {
+        dt: Some(r.dt / 4.0),
+        horizon: Some(1.5 * r.horizon),
+        ..Default::default()
+    };
+    let f = simulate(c, g, input, &fine).unwrap();
+    let rel = |x: Option<f64>, y: Option<f64>| (x.unwrap() - y.unwrap()).abs() / y.unwrap();
+    (
+        rel(r.iae, f.iae),
+        rel(r.ise, f.ise),
+        rel(r.itae, f.itae),
+        r.steps,
+    )
+}
+
+#[test]
+fn long_steps_between_the_echoes_of_a_derivative_kick() {
+    // a delay-dominant loop (theta = 4.27 against lags of 0.117 and 1): the set-point kick
+    // of the derivative (Tf = Td/10 = 0.0117) comes back every delay; the base step is
+    // 1/20 of 2 Tf, and only the echoes need it. SIMC PID: kc = 1/(k (tau_c + theta)) with
+    // tau_c = theta, ti = min(tau1, 4 (tau_c + theta)), td = tau2.
+    let g = Plant::parse("exp(-4.266s)/((s+1)*(0.117s+1))").unwrap();
+    let c = Controller::Pid(Pid::ideal(1.0 / (2.0 * 4.266), 1.0, 0.117, 10.0).unwrap());
+    let (iae, ise, itae, steps) = against_fine(&g, &c, StepInput::Setpoint);
+    assert!(
+        iae < 1e-6 && ise < 1e-6 && itae < 1e-5,
+        "{iae:e} {ise:e} {itae:e}"
+    );
+    // at the base step throughout it would take horizon / dt = 88 / 1.04e-3, about 85,000
+    // steps; with one step for the whole line (doubled once the whole line was smooth) it
+    // took 12,636; with short steps only where the echoes are, 946
+    assert!(steps < 2000, "{steps}");
+    let (iae, ise, itae, _) = against_fine(&g, &c, StepInput::Load);
+    assert!(
+        iae < 1e-6 && ise < 1e-6 && itae < 1e-5,
+        "{iae:e} {ise:e} {itae:e}"
+    );
+}
+
+#[test]
+fn oscillating_errors_keep_their_absolute_integrals() {
+    // Ziegler-Nichols on a lag-dominant SOPDT: a lightly damped set-point response whose
+    // error crosses zero many times, each crossing inside a step
+    let g = Plant::parse("exp(-0.2s)/((3s+1)*(s+1))").unwrap();
+    let pa = loopstudio::analyze_plant(&g).unwrap();
+    let (ku, wu) = (pa.ultimate_gain.unwrap(), pa.ultimate_frequency.unwrap());
+    let pu = 2.0 * std::f64::consts::PI / wu;
+    let c = Controller::Pid(Pid::ideal(0.6 * ku, 0.5 * pu, 0.125 * pu, 10.0).unwrap());
+    for input in [StepInput::Setpoint, StepInput::Load] {
+        let (iae, ise, itae, _) = against_fine(&g, &c, input);
+        assert!(
+            iae < 1e-6 && ise < 1e-6 && itae < 1e-5,
+            "{input:?}: {iae:e} {ise:e} {itae:e}"
+        );
+    }
+    // and the ISE agrees with Parseval's
+    let r = simulate(&c, &g, StepInput::Setpoint, &SimSettings::default()).unwrap();
+    let p = ise_parseval(&c, &g, StepInput::Setpoint).unwrap();
+    assert!(
+        (r.ise.unwrap() - p).abs() < 2e-6 * p,
+        "{:?} against {p}",
+        r.ise
     );
 }
