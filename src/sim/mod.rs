@@ -1606,57 +1606,76 @@ impl Flat {
 }
 
 /// `int_0^1 |p(s)| ds` and `int_0^1 s |p(s)| ds` for the cubic `p(s) = sum p_j s^j`: the
-/// polynomial's own integrals between its roots in (0, 1), each root bisected on a monotone
-/// piece (between the roots of `p'`).
+/// polynomial's own integrals between its roots in (0, 1), each root found by Newton's method
+/// safeguarded by bisection on a monotone piece (between the roots of `p'`).
 fn abs_moments(p: &[f64; 4]) -> (f64, f64) {
     let at = |s: f64| p[0] + s * (p[1] + s * (p[2] + s * p[3]));
+    let slope = |s: f64| p[1] + s * (2.0 * p[2] + 3.0 * s * p[3]);
     let int0 = |s: f64| s * (p[0] + s * (p[1] / 2.0 + s * (p[2] / 3.0 + s * p[3] / 4.0)));
     let int1 = |s: f64| s * s * (p[0] / 2.0 + s * (p[1] / 3.0 + s * (p[2] / 4.0 + s * p[3] / 5.0)));
-    // the monotone pieces of p on [0, 1]
-    let mut knots = vec![0.0];
+    // the monotone pieces of p on [0, 1]: the roots of p' = qa s^2 + qb s + qc inside
     let (qa, qb, qc) = (3.0 * p[3], 2.0 * p[2], p[1]);
-    let mut crit: Vec<f64> = if qa == 0.0 {
+    let mut knots = [0.0, 1.0, 1.0, 1.0];
+    let mut nk = 1;
+    let mut add_knot = |s: f64| {
+        if s > 0.0 && s < 1.0 {
+            knots[nk] = s;
+            nk += 1;
+        }
+    };
+    if qa == 0.0 {
         if qb != 0.0 {
-            vec![-qc / qb]
-        } else {
-            vec![]
+            add_knot(-qc / qb);
         }
     } else {
         let disc = qb * qb - 4.0 * qa * qc;
         if disc > 0.0 {
             let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-            let mut v = vec![q / qa];
+            add_knot(q / qa);
             if q != 0.0 {
-                v.push(qc / q);
+                add_knot(qc / q);
             }
-            v
-        } else {
-            vec![]
         }
-    };
-    crit.retain(|s| *s > 0.0 && *s < 1.0);
-    crit.sort_by(f64::total_cmp);
-    knots.extend(crit);
-    knots.push(1.0);
-    let mut roots = vec![0.0];
-    for w in knots.windows(2) {
+    }
+    knots[..nk].sort_by(f64::total_cmp);
+    knots[nk] = 1.0;
+    let mut roots = [0.0; 5];
+    let mut nr = 1;
+    for w in knots[..=nk].windows(2) {
         let (mut a, mut b) = (w[0], w[1]);
         let fa = at(a);
         if fa == 0.0 || fa * at(b) >= 0.0 {
             continue;
         }
+        let mut x = 0.5 * (a + b);
         for _ in 0..60 {
-            let m = 0.5 * (a + b);
-            if at(m) * fa > 0.0 {
-                a = m;
-            } else {
-                b = m;
+            let fx = at(x);
+            if fx == 0.0 {
+                break;
             }
+            if fx * fa > 0.0 {
+                a = x;
+            } else {
+                b = x;
+            }
+            let d = slope(x);
+            let newton = x - fx / d;
+            let next = if newton > a && newton < b {
+                newton
+            } else {
+                0.5 * (a + b)
+            };
+            if (next - x).abs() <= 1e-15 {
+                x = next;
+                break;
+            }
+            x = next;
         }
-        roots.push(0.5 * (a + b));
+        roots[nr] = x;
+        nr += 1;
     }
-    roots.push(1.0);
-    roots.windows(2).fold((0.0, 0.0), |(s0, s1), w| {
+    roots[nr] = 1.0;
+    roots[..=nr].windows(2).fold((0.0, 0.0), |(s0, s1), w| {
         (
             s0 + (int0(w[1]) - int0(w[0])).abs(),
             s1 + (int1(w[1]) - int1(w[0])).abs(),
