@@ -15,7 +15,7 @@
 
 use super::identify::{delay_bound, transform_for};
 use super::search::fit_structure;
-use super::transform::{build_rows, windows};
+use super::transform::{build_rows, windows, Windows};
 use super::{model_of, relay_figures, Experiment, IdentOptions, IdentSettings, Identified};
 use crate::model::{Plant, StateSpace};
 use crate::sim::relay::{relay_experiment, Relay, RelayExperiment};
@@ -539,27 +539,7 @@ fn covariance_band(
             (dot(&rp.phi[i]) - dot(&rm.phi[i])) / span
         }
     });
-    // the row-noise vector w and its autocorrelation at multiples of the window step
-    let sgn = |k: usize| if k % 2 == 0 { 1.0 } else { -1.0 };
-    let lo_a = usize::from(tr.integrator || drop);
-    let mut wv: Vec<f64> = w.c[w.nn].iter().map(|v| sgn(w.nn) * v).collect();
-    for k in 0..na {
-        let i = lo_a + k;
-        for (j, v) in w.c[i].iter().enumerate() {
-            wv[j] += sgn(i) * v * par[k];
-        }
-    }
-    let step = if w.t0.len() > 1 {
-        ((w.t0[1] - w.t0[0]) / x.dt).round() as usize
-    } else {
-        wv.len()
-    };
-    let s2 = r.noise_std * r.noise_std;
-    let acf: Vec<f64> = (0..)
-        .map(|l| l * step.max(1))
-        .take_while(|&sh| sh < wv.len())
-        .map(|sh| s2 * (0..wv.len() - sh).map(|k| wv[k] * wv[k + sh]).sum::<f64>())
-        .collect();
+    let acf = row_noise_acf(x, &w, tr.integrator || drop, &par[..na], r.noise_std);
     let cov = sandwich_covariance(jac, &acf)?;
     let sup = support(r, s, o);
     let points = band_frequencies(&sup)
@@ -572,6 +552,40 @@ fn covariance_band(
         parameter_std: (0..=p).map(|k| cov[(k, k)].max(0.0).sqrt()).collect(),
         points,
     })
+}
+
+/// The autocorrelation of the rows' noise at multiples of the window step, `acf[l]` for rows
+/// `l` apart: white measurement noise of standard deviation `noise_std` enters row `q` as
+/// `sum_k wv[k] n[start_q + k]` with `wv = sgn(nn) c_nn + sum_k sgn(i) a_k c_i` (`i = lo + k`,
+/// `c_i` the window's kernel weights of the `i`-th output transform, `a` the denominator
+/// estimates from `lo` on), so `acf[l] = noise_std^2 sum_k wv[k] wv[k + l step]`.
+fn row_noise_acf(
+    x: &Experiment,
+    w: &Windows,
+    lo_first: bool,
+    a: &[f64],
+    noise_std: f64,
+) -> Vec<f64> {
+    let sgn = |k: usize| if k % 2 == 0 { 1.0 } else { -1.0 };
+    let lo_a = usize::from(lo_first);
+    let mut wv: Vec<f64> = w.c[w.nn].iter().map(|v| sgn(w.nn) * v).collect();
+    for (k, ak) in a.iter().enumerate() {
+        let i = lo_a + k;
+        for (j, v) in w.c[i].iter().enumerate() {
+            wv[j] += sgn(i) * v * ak;
+        }
+    }
+    let step = if w.t0.len() > 1 {
+        ((w.t0[1] - w.t0[0]) / x.dt).round() as usize
+    } else {
+        wv.len()
+    };
+    let s2 = noise_std * noise_std;
+    (0..)
+        .map(|l| l * step.max(1))
+        .take_while(|&sh| sh < wv.len())
+        .map(|sh| s2 * (0..wv.len() - sh).map(|k| wv[k] * wv[k + sh]).sum::<f64>())
+        .collect()
 }
 
 /// The covariance `(J'J)^-1 J' A J (J'J)^-1` of a least-squares estimate whose rows have
@@ -1624,6 +1638,87 @@ mod tests {
     /// (the relay frequency, and so the band's other points, moves by 5 % with the noise; the
     /// mapping to G(jw) is checked by `a_band_point_is_the_linearised_covariance_of_g`). With 40 runs a sample deviation is within about 11 % of the true
     /// one (1/sqrt(2 N)); asserted within a factor 1.45.
+    /// The rows' noise `e_q = r_q - phi_q . par` of a record whose output is white noise alone,
+    /// less that of the noise-free record (the rows are linear in y).
+    fn row_noise(
+        x: &Experiment,
+        n: usize,
+        m: usize,
+        tr: &super::super::transform::Transform,
+        par: &[f64],
+    ) -> Vec<f64> {
+        let w = windows(x, n, tr);
+        let rows = build_rows(x, &w, m, 0.0, tr.integrator, tr.drop_a0, 0.0);
+        (0..rows.r.len())
+            .map(|q| rows.r[q] - rows.phi[q].iter().zip(par).map(|(a, b)| a * b).sum::<f64>())
+            .collect()
+    }
+
+    #[test]
+    fn the_row_noise_autocorrelation_is_that_of_noisy_records() {
+        // second method: the autocorrelation of the rows' noise over 200 records of white noise
+        // of unit variance (averaged over the rows too), against the closed form from the
+        // kernel weights; for a first-order and a second-order fit, and an integrating one
+        use super::super::identify::tests::{rec, settings};
+        for (plant, integrator, order) in [
+            ("2 exp(-0.5s)/(3s+1)", false, 1),
+            ("exp(-0.3s)/((2s+1)*(s+1))", false, 2),
+            ("0.5 exp(-0.4s)/(s*(s+1))", true, 1),
+        ] {
+            let x = rec(plant, integrator, 60.0);
+            let mut s = settings(Some(order), None);
+            s.integrator = integrator;
+            let o = IdentOptions::default();
+            let r = super::super::identify_with(&x, &s, &o).expect(plant);
+            let f = &r.fit;
+            let mut tr = transform_for(&x, &s, &o, r.windows.length);
+            tr.step = r.windows.step;
+            tr.drop_a0 = !s.integrator && f.a[0] == 0.0;
+            let off = usize::from(tr.drop_a0);
+            let na = f.a.len() - off;
+            let par: Vec<f64> = f.a[off..].iter().chain(&f.b).copied().collect();
+            let w = windows(&x, f.n, &tr);
+            let acf = row_noise_acf(&x, &w, tr.integrator || tr.drop_a0, &par[..na], 1.0);
+            assert!(acf.len() >= 3, "{plant}: {} lags", acf.len());
+            let quiet = Experiment {
+                y: vec![0.0; x.y.len()],
+                ..x.clone()
+            };
+            let base = row_noise(&quiet, f.n, f.m, &tr, &par);
+            let mut sums = vec![0.0; acf.len()];
+            let mut counts = vec![0usize; acf.len()];
+            for seed in 1..=200 {
+                let mut noise = crate::sim::Noise::new(seed);
+                let noisy = Experiment {
+                    y: (0..x.y.len()).map(|_| noise.gaussian()).collect(),
+                    ..x.clone()
+                };
+                let e: Vec<f64> = row_noise(&noisy, f.n, f.m, &tr, &par)
+                    .iter()
+                    .zip(&base)
+                    .map(|(a, b)| a - b)
+                    .collect();
+                for l in 0..acf.len() {
+                    for q in 0..e.len().saturating_sub(l) {
+                        sums[l] += e[q] * e[q + l];
+                        counts[l] += 1;
+                    }
+                }
+            }
+            for l in 0..acf.len() {
+                let mc = sums[l] / counts[l] as f64;
+                assert!(
+                    (mc - acf[l]).abs() < 0.06 * acf[0],
+                    "{plant}: lag {l}: {mc} against {} (acf[0] = {})",
+                    acf[l],
+                    acf[0]
+                );
+            }
+            // the rows overlap: neighbours are correlated, and the first lag is not negligible
+            assert!(acf[1].abs() > 0.1 * acf[0], "{plant}: {acf:?}");
+        }
+    }
+
     #[test]
     fn the_band_predicts_the_scatter_of_the_estimates() {
         use super::super::identify::tests::settings;
