@@ -839,6 +839,66 @@ mod tests {
         assert!(!fe.eval(c.as_pid().unwrap(), false).stable);
     }
 
+    /// Gain crossovers in the upper half plane of a stable loop: PI (kc = 0.5, ti = 1) on
+    /// `e^{-0.1 s}/((s+1)(0.01 s^2 + 0.004 s + 1))`, whose resonance at 10 rad/s (damping 0.02)
+    /// lifts |L| above 1 twice while the phase lies between -180 and -360 deg (no encirclement:
+    /// stable). The crossovers are bisected on |L(jw)| = 1 from the closed form of L, their
+    /// margins are `180 + arg L` with arg L taken in (-360, 0], and the delay margin is the
+    /// least `(PM mod 2 pi)/w`.
+    #[test]
+    fn negative_phase_margins_of_a_stable_loop_in_closed_form() {
+        use num_complex::Complex64 as C;
+        let plant = Plant::parse("exp(-0.1s)/((s+1)*(0.01s^2+0.004s+1))").unwrap();
+        let fe = FastEval::new(&plant).unwrap();
+        let c = Controller::parse("pi:kc=0.5,ti=1").unwrap();
+        let f = fe.eval(c.as_pid().unwrap(), true);
+        assert!(f.stable);
+        let l = |w: f64| {
+            let s = C::new(0.0, w);
+            0.5 * (1.0 + 1.0 / s) * (-0.1 * s).exp()
+                / ((s + 1.0) * (0.01 * s * s + 0.004 * s + 1.0))
+        };
+        let cross = |lo: f64, hi: f64| {
+            let g = |w: f64| l(w).norm() - 1.0;
+            assert!(g(lo) * g(hi) < 0.0, "[{lo}, {hi}]");
+            let (mut a, mut b) = (lo, hi);
+            for _ in 0..200 {
+                let m = 0.5 * (a + b);
+                if g(m) * g(a) > 0.0 {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            0.5 * (a + b)
+        };
+        let (mut pm_min, mut dm_min) = (f64::INFINITY, f64::INFINITY);
+        for (lo, hi) in [(0.3, 0.8), (9.5, 10.0), (10.0, 10.5)] {
+            let w = cross(lo, hi);
+            let mut a = l(w).arg().to_degrees();
+            if a > 0.0 {
+                a -= 360.0;
+            }
+            let pm = 180.0 + a;
+            pm_min = pm_min.min(pm);
+            dm_min = dm_min.min(pm.to_radians().rem_euclid(2.0 * std::f64::consts::PI) / w);
+        }
+        // the last crossover's margin is about -92.8 deg: its arg L is in the upper half plane
+        assert!((-95.0..-90.0).contains(&pm_min), "{pm_min}");
+        assert!(
+            (f.pm.unwrap() - pm_min).abs() < 1e-7,
+            "{:?} against {pm_min}",
+            f.pm
+        );
+        assert!(
+            (f.dm.unwrap() - dm_min).abs() < 1e-8,
+            "{:?} against {dm_min}",
+            f.dm
+        );
+        let a = analyze_loop(&c, &plant).unwrap();
+        assert!((a.phase_margin_min_deg.unwrap() - pm_min).abs() < 1e-7);
+    }
+
     /// The analytic gradients of the ISE integrals and of every sensitivity peak agree with
     /// central differences of the figures themselves (relative step 1e-6 on each of kp, ki, kd,
     /// tf), on stable, unstable, integrating, delay-free (the set-point tail's other branch) and
