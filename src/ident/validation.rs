@@ -409,11 +409,11 @@ fn residual(x: &Experiment, r: &Identified, s: &IdentSettings, o: &IdentOptions)
     };
     let yh = sim(&r.plant, 0);
     let data_used = nrms(&x.y, &yh);
-    // held out: the last quarter (at least two periods) of a record of eight periods or more
+    // held out: the last quarter of a record of eight periods or more (two periods at least)
     let span = x.t[x.t.len() - 1] - x.t[0];
     let (mut held_out, mut from, mut note) = (None, None, None);
     if span >= 8.0 * p {
-        let cut_t = x.t[0] + span - (0.25 * span).max(2.0 * p);
+        let cut_t = x.t[0] + 0.75 * span;
         let cut = x.t.partition_point(|&t| t < cut_t);
         match refit_on(x, r, s, o, cut) {
             Some(m) => {
@@ -1515,8 +1515,19 @@ mod tests {
             ..x.clone()
         };
         assert!(band_check(&pole(300.0), &odd, 0.5).is_none());
-        let one = Experiment { t: vec![0.0], ..x };
+        let one = Experiment {
+            t: vec![0.0],
+            ..x.clone()
+        };
         assert!(band_check(&pole(1e6), &one, 0.5).is_none());
+        // two samples are enough for a step: dt = 0.01, limit pi/dt = 314.16
+        let two = Experiment {
+            t: vec![0.0, 0.01],
+            ..x
+        };
+        assert!(band_check(&pole(320.0), &two, 0.5)
+            .unwrap()
+            .contains("314.1593"));
     }
 
     /// The type check: a relay record's negative DC ratio allows type I only; a held input
@@ -1570,7 +1581,7 @@ mod tests {
         let res = residual(&x, &r, &s, &o);
         assert!(res.data_used < 1e-5, "{res:?}");
         assert!(res.held_out.unwrap() < 1e-5, "{res:?}");
-        let cut_t = span - (0.25 * span).max(2.0 * p);
+        let cut_t = 0.75 * span;
         let from = res.held_out_from.unwrap();
         assert!(
             from >= cut_t && from < cut_t + x.dt + 1e-12,
