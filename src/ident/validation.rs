@@ -1676,7 +1676,13 @@ mod tests {
             ("exp(-0.3s)/((2s+1)*(s+1))", false, 2),
             ("0.5 exp(-0.4s)/(s*(s+1))", true, 1),
         ] {
-            let x = rec(plant, integrator, 60.0);
+            // the record starts at t = 100 s (the windows' times are absolute)
+            let x0 = rec(plant, integrator, 60.0);
+            let x = Experiment {
+                t: x0.t.iter().map(|t| t + 100.0).collect(),
+                switches: x0.switches.iter().map(|&(t, v)| (t + 100.0, v)).collect(),
+                ..x0
+            };
             let mut s = settings(Some(order), None);
             s.integrator = integrator;
             let o = IdentOptions::default();
