@@ -1642,13 +1642,38 @@ mod tests {
         }
     }
 
-    /// The band against the scatter it predicts (a second method: Monte Carlo). 40 seeded noisy
-    /// relay records of e^(-0.4 s)/(s - 1) (sigma_v = 0.03, hysteresis 0.1, the switching lists
-    /// recorded with the tests, as in the calibration test of the integration suite): the sample
-    /// standard deviations of (a0, b0, theta) and of G(0) against the band's mean predictions
-    /// (the relay frequency, and so the band's other points, moves by 5 % with the noise; the
-    /// mapping to G(jw) is checked by `a_band_point_is_the_linearised_covariance_of_g`). With 40 runs a sample deviation is within about 11 % of the true
-    /// one (1/sqrt(2 N)); asserted within a factor 1.45.
+    /// A refit sees the record before the cut only: with a switch inside the sample interval
+    /// just before the cut sample (after the part's last sample), the refit equals the fit of
+    /// that part cut out by hand, its switching list ending at the part's last sample.
+    #[test]
+    fn a_refit_ignores_a_switch_after_the_parts_last_sample() {
+        use super::super::identify::tests::{rec, settings};
+        let o = IdentOptions::default();
+        let s = settings(Some(1), None);
+        let x = rec("2 exp(-0.5s)/(3s+1)", false, 60.0);
+        let r = super::super::identify_with(&x, &s, &o).unwrap();
+        // an upward switch in the second half, strictly between two samples
+        let &(ts, _) = x
+            .switches
+            .iter()
+            .find(|&&(t, v)| t > 30.0 && v > 0.0 && ((t / x.dt) - (t / x.dt).round()).abs() > 0.1)
+            .unwrap();
+        let cut = x.t.partition_point(|&t| t < ts);
+        assert!(x.t[cut - 1] < ts && ts <= x.t[cut]);
+        let by_hand = Experiment {
+            t: x.t[..cut].to_vec(),
+            u: x.u[..cut].to_vec(),
+            y: x.y[..cut].to_vec(),
+            switches: x.switches.iter().copied().filter(|p| p.0 < ts).collect(),
+            ..x.clone()
+        };
+        let m = refit_on(&x, &r, &s, &o, cut).unwrap();
+        let want = refit_on(&by_hand, &r, &s, &o, cut).unwrap();
+        assert_eq!(m.tf.num.coeffs(), want.tf.num.coeffs());
+        assert_eq!(m.tf.den.coeffs(), want.tf.den.coeffs());
+        assert_eq!(m.delay, want.delay);
+    }
+
     /// The rows' noise `e_q = r_q - phi_q . par` of a record whose output is white noise alone,
     /// less that of the noise-free record (the rows are linear in y).
     fn row_noise(
@@ -1736,6 +1761,13 @@ mod tests {
         }
     }
 
+    /// The band against the scatter it predicts (a second method: Monte Carlo). 40 seeded noisy
+    /// relay records of e^(-0.4 s)/(s - 1) (sigma_v = 0.03, hysteresis 0.1, the switching lists
+    /// recorded with the tests, as in the calibration test of the integration suite): the sample
+    /// standard deviations of (a0, b0, theta) and of G(0) against the band's mean predictions
+    /// (the relay frequency, and so the band's other points, moves by 5 % with the noise; the
+    /// mapping to G(jw) is checked by `a_band_point_is_the_linearised_covariance_of_g`). With 40 runs a sample deviation is within about 11 % of the true
+    /// one (1/sqrt(2 N)); asserted within a factor 1.45.
     #[test]
     fn the_band_predicts_the_scatter_of_the_estimates() {
         use super::super::identify::tests::settings;
