@@ -1140,6 +1140,52 @@ mod tests {
         }
     }
 
+    /// Why an order is lowered, on noise-free relay records of a lag with a second, fast lag:
+    /// at 0.05 s behind a delay of 1 s the order-1 fit reaches the noise-free floor (J = 9.2e-8,
+    /// below 1e-7, though far above the order-2 fit's 1.7e-11): lowered for the floor; at 0.03 s
+    /// behind 0.5 s the order-2 fit has a right-half-plane pole the order-1 fit does not need:
+    /// lowered for it; at 0.2 s the order-1 fit (J = 4e-5) is not as good: kept.
+    #[test]
+    fn the_reasons_an_order_is_lowered() {
+        use super::super::identify::tests::{rec, settings};
+        let o = IdentOptions::default();
+        let s = settings(Some(2), None);
+        for (g, lowered, why) in [
+            (
+                "exp(-1s)/((2s+1)*(0.05s+1))",
+                true,
+                "already fits the record to the noise-free floor",
+            ),
+            (
+                "exp(-0.5s)/((2s+1)*(0.03s+1))",
+                true,
+                "1 right-half-plane pole(s) that the order-1 model",
+            ),
+            ("exp(-0.5s)/((2s+1)*(0.2s+1))", false, ""),
+        ] {
+            let x = rec(g, false, 40.0);
+            let first = super::super::identify_with(&x, &s, &o).unwrap();
+            let one = super::super::identify_with(&x, &settings(Some(1), None), &o).unwrap();
+            let (used, red) = supported_order(&x, &s, &o, first.clone());
+            match red {
+                Some(red) => {
+                    assert!(lowered, "{g}: {red:?}");
+                    assert_eq!((red.requested, red.used, used.fit.n), (2, 1, 1), "{g}");
+                    assert!(red.reasons[0].contains(why), "{g}: {:?}", red.reasons);
+                    assert_eq!(used.fit.loss, one.fit.loss, "{g}: the order-1 fit itself");
+                }
+                None => {
+                    assert!(!lowered, "{g}: kept");
+                    assert_eq!(used.fit.loss, first.fit.loss);
+                    assert!(
+                        one.fit.loss > 1.1 * first.fit.loss && one.fit.loss > 1e-7,
+                        "{g}"
+                    );
+                }
+            }
+        }
+    }
+
     /// `y` of `k e^(-theta s)/(tau s + 1) + d` from rest under the piecewise-constant input of
     /// `switches` (`u = 0` before the first), in closed form: each jump `du` at `s_j` adds
     /// `du (d + k (1 - e^(-(t - s_j - theta)/tau)))` from `t = s_j + theta` on (at it included).
