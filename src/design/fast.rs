@@ -861,16 +861,8 @@ mod tests {
         let cross = |lo: f64, hi: f64| {
             let g = |w: f64| l(w).norm() - 1.0;
             assert!(g(lo) * g(hi) < 0.0, "[{lo}, {hi}]");
-            let (mut a, mut b) = (lo, hi);
-            for _ in 0..200 {
-                let m = 0.5 * (a + b);
-                if g(m) * g(a) > 0.0 {
-                    a = m;
-                } else {
-                    b = m;
-                }
-            }
-            0.5 * (a + b)
+            let side = g(lo) > 0.0;
+            crate::numeric::bisect_boundary(|w| (g(w) > 0.0) == side, lo, hi, 200)
         };
         let (mut pm_min, mut dm_min) = (f64::INFINITY, f64::INFINITY);
         for (lo, hi) in [(0.3, 0.8), (9.5, 10.0), (10.0, 10.5)] {
