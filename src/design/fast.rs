@@ -1333,4 +1333,92 @@ mod tests {
         let p = pid(0.0, 0.0, 1.0, 0.1, 1.0, 1.0);
         assert_eq!(fe.critical_multipliers(&p), Vec::<f64>::new());
     }
+
+    /// The crossings of the negative real axis by a chord, by hand: long chords whose
+    /// intercept lies on the other side of the origin than an end, ends on the axis (`+0` is
+    /// the upper half-plane, `-0` the lower, as `atan2` has it), both directions, and a chord
+    /// through the origin (no crossing: `1 + L = 0` on the chord is a closed-loop pole on the
+    /// imaginary axis, which the count leaves to the stability verdict's fallback).
+    #[test]
+    fn chords_across_the_negative_real_axis_by_hand() {
+        let c = Complex64::new;
+        for (a, b, want) in [
+            // (1, 1) to (-3, -1): the chord meets the axis at -1, upper to lower
+            (c(1.0, 1.0), c(-3.0, -1.0), 1),
+            (c(-3.0, -1.0), c(1.0, 1.0), -1),
+            // (-1, 1) to (3, -1): at +1, no crossing of the negative axis
+            (c(-1.0, 1.0), c(3.0, -1.0), 0),
+            (c(3.0, -1.0), c(-1.0, 1.0), 0),
+            // (-3, 1) to (1, -3): at -2; (-1, 3) to (2, -1): at 5/4
+            (c(-3.0, 1.0), c(1.0, -3.0), 1),
+            (c(-1.0, 3.0), c(2.0, -1.0), 0),
+            // (2, 1) to (-1, -3): at 5/4
+            (c(2.0, 1.0), c(-1.0, -3.0), 0),
+            // an end on the axis: its real part is the intercept
+            (c(-2.0, 0.0), c(5.0, -1.0), 1),
+            (c(5.0, 1.0), c(-2.0, -0.0), 1),
+            (c(-2.0, -0.0), c(5.0, 1.0), -1),
+            (c(2.0, 0.0), c(-5.0, -1.0), 0),
+            // the same half-plane: none
+            (c(-2.0, 1.0), c(-3.0, 0.5), 0),
+            (c(-2.0, -0.0), c(-3.0, -1.0), 0),
+            // through the origin
+            (c(1.0, 1.0), c(-1.0, -1.0), 0),
+        ] {
+            assert_eq!(negative_axis_crossing(a, b), want, "{a} to {b}");
+        }
+    }
+
+    /// A phase crossing is found whatever side of the imaginary axis the grid cell's ends lie
+    /// on: on grids of a single cell whose ends straddle the axis, P on `1/(s+1)^3` (from the
+    /// lower right to the upper left, the crossing at `w = sqrt 3`, `k = 8/kc`) and on
+    /// `(s+1)^3/(s^3 (0.01s+1))` (from the upper left to the lower right: the phase rises
+    /// through -180 deg), against the loop's own grid.
+    #[test]
+    fn a_phase_crossing_in_a_cell_across_the_imaginary_axis() {
+        for (g, kc, cell, closed) in [
+            ("1/(s+1)^3", 2.0, [0.3, 3.0], Some(4.0)),
+            ("(s+1)^3/(s^3*(0.01s+1))", 0.5, [0.3, 10.0], None),
+        ] {
+            let plant = Plant::parse(g).unwrap();
+            let p = pid(kc, 0.0, 0.0, 0.0, 1.0, 1.0);
+            let fine = FastEval::new(&plant).unwrap();
+            let l = |w: f64| pid_at(&p, w, 1.0, 1.0) * plant.freq_response(w);
+            let (l0, l1) = (l(cell[0]), l(cell[1]));
+            assert!(l0.re * l1.re < 0.0 && l0.im * l1.im < 0.0, "{g}: {l0} {l1}");
+            let coarse = FastEval {
+                w: cell.to_vec(),
+                g: cell.iter().map(|&w| plant.freq_response(w)).collect(),
+                ..FastEval::new(&plant).unwrap()
+            };
+            let ks = coarse.critical_multipliers(&p);
+            assert_eq!(ks.len(), 1, "{g}: {ks:?}");
+            let all = fine.critical_multipliers(&p);
+            assert!(
+                all.iter().any(|k| (k - ks[0]).abs() < 1e-9 * k),
+                "{g}: {ks:?} not in {all:?}"
+            );
+            if let Some(k) = closed {
+                assert!((ks[0] - k).abs() < 1e-9 * k, "{g}: {ks:?}");
+            }
+        }
+    }
+
+    /// No gradients where they are not covered: a set-point ISE with either set-point weight
+    /// away from 1, and an unstable loop; the figures are those of `eval_with`.
+    #[test]
+    fn gradients_are_withheld_where_they_are_not_covered() {
+        let fe = FastEval::new(&Plant::parse("exp(-s)/(s+1)").unwrap()).unwrap();
+        let needs = Needs::all();
+        for (b, c) in [(0.5, 1.0), (1.0, 0.0), (0.7, 0.3)] {
+            let p = pid(0.8, 0.8, 0.3, 0.03, b, c);
+            let (f, d) = fe.eval_with_gradients(&p, &needs);
+            assert!(d.is_none(), "b = {b}, c = {c}");
+            assert_eq!(f.ise_setpoint, fe.eval_with(&p, &needs).ise_setpoint);
+        }
+        let (f, d) = fe.eval_with_gradients(&pid(0.8, 0.8, 0.3, 0.03, 1.0, 1.0), &needs);
+        assert!(f.stable && d.is_some());
+        let (f, d) = fe.eval_with_gradients(&pid(3.0, 0.8, 0.0, 0.0, 1.0, 1.0), &needs);
+        assert!(!f.stable && d.is_none());
+    }
 }

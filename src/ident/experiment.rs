@@ -40,6 +40,19 @@ pub struct SquareParams {
     pub kick_time: f64,
 }
 
+impl SquareParams {
+    /// The element these parameters describe, for a replay of the experiment.
+    pub fn element(&self) -> crate::sim::experiment::Element {
+        crate::sim::experiment::Element::Square {
+            kq: self.kq,
+            bias: self.bias,
+            umax: self.umax,
+            kick: self.kick,
+            kick_time: self.kick_time,
+        }
+    }
+}
+
 impl Experiment {
     /// True when the input is a sampled, held signal (more than two levels: the square
     /// element), not a relay's two levels.

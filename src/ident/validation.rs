@@ -151,7 +151,7 @@ fn check_cycle(r: &Identified, c: &super::RelayFigures) -> CycleCheck {
 /// and held at the record's period, as long as the record.
 fn predicted_square_cycle(x: &Experiment, model: &Plant) -> Result<super::RelayFigures, String> {
     use crate::sim::experiment::{
-        process_experiment, Element, ExperimentOutcome, OperatingPoint, ProcessExperiment,
+        process_experiment, ExperimentOutcome, OperatingPoint, ProcessExperiment,
     };
     let q = x
         .square
@@ -163,13 +163,7 @@ fn predicted_square_cycle(x: &Experiment, model: &Plant) -> Result<super::RelayF
         y: 0.0,
     };
     let e = ProcessExperiment {
-        element: Element::Square {
-            kq: q.kq,
-            bias: q.bias,
-            umax: q.umax,
-            kick: q.kick,
-            kick_time: q.kick_time,
-        },
+        element: q.element(),
         duration: x.t[x.t.len() - 1] - x.t[0],
         dt: x.dt,
         step: x.dt,
@@ -1186,6 +1180,97 @@ mod tests {
         }
     }
 
+    /// A relay record of `g` under the biased relay (1.2, -0.8) with `hysteresis` (none at 0),
+    /// `duration` s at dt = 0.01, measurement noise `noise_std` from `seed`; the switching
+    /// list as the relay test logged it.
+    fn relay_record(
+        g: &str,
+        hysteresis: f64,
+        duration: f64,
+        noise_std: f64,
+        seed: u64,
+    ) -> Experiment {
+        let e = RelayExperiment {
+            relay: Relay {
+                high: 1.2,
+                low: -0.8,
+                hysteresis,
+            },
+            integrator: false,
+            duration,
+            dt: 0.01,
+            sampled: false,
+            noise_std,
+            seed,
+            load: None,
+        };
+        let rec = relay_experiment(&Plant::parse(g).unwrap(), &e).unwrap();
+        Experiment {
+            t: rec.t,
+            u: rec.u,
+            y: rec.y,
+            switches: rec.switches,
+            dt: 0.01,
+            hysteresis: (hysteresis > 0.0).then_some(hysteresis),
+            square: None,
+        }
+    }
+
+    /// The lowest order as good is taken, not the lowest: a noise-free record of
+    /// `e^(-0.5 s)/((2s+1)(s+1)(0.01s+1))` fitted at order 3 has a right-half-plane pole
+    /// (J = 8.5e-10) that the order-2 fit (J = 2.7e-10) does not; the order-1 fit (J = 7.9e-4,
+    /// about 1e6 times the order-3 loss) is not as good, so the order is lowered to 2, not 1.
+    #[test]
+    fn an_order_is_lowered_to_the_lowest_that_fits_as_well() {
+        use super::super::identify::tests::{rec, settings};
+        let o = IdentOptions::default();
+        let x = rec("exp(-0.5s)/((2s+1)*(s+1)*(0.01s+1))", false, 40.0);
+        let s = settings(Some(3), None);
+        let first = super::super::identify_with(&x, &s, &o).unwrap();
+        let one = super::super::identify_with(&x, &settings(Some(1), None), &o).unwrap();
+        let two = super::super::identify_with(&x, &settings(Some(2), None), &o).unwrap();
+        assert_eq!(first.plant.rhp_poles(), 1, "{}", first.plant);
+        assert!(one.fit.loss > 1e3 * first.fit.loss && one.fit.loss > 1e-7);
+        assert!(two.fit.loss <= 1.1 * first.fit.loss && two.plant.rhp_poles() == 0);
+        let (used, red) = supported_order(&x, &s, &o, first);
+        let red = red.expect("lowered");
+        assert_eq!((red.requested, red.used, used.fit.n), (3, 2, 2));
+        assert!(red.reasons[0].contains("1 right-half-plane pole(s) that the order-2 model"));
+        assert_eq!(used.fit.loss, two.fit.loss);
+    }
+
+    /// The automatic order is one the support check keeps: the smallest structure at the
+    /// noise floor, else the AIC's, with spurious poles passed over. On records of the lags
+    /// above, noise-free and with sigma = 1e-4, the choice refitted at its own fixed order is
+    /// not lowered, and `supported_order` hands the automatic choice back as it is.
+    #[test]
+    fn the_automatic_order_is_one_the_support_check_keeps() {
+        use super::super::identify::tests::settings;
+        let o = IdentOptions::default();
+        for g in [
+            "exp(-0.5s)/((2s+1)*(0.03s+1))",
+            "exp(-1s)/((2s+1)*(0.05s+1))",
+            "exp(-0.5s)/((2s+1)*(s+1)*(0.01s+1))",
+        ] {
+            for sigma in [0.0, 1e-4] {
+                let x = relay_record(g, 1e-3, 40.0, sigma, 3);
+                let auto = settings(None, None);
+                let chosen = super::super::identify_with(&x, &auto, &o).unwrap();
+                let (n, m) = (chosen.fit.n, chosen.fit.m);
+                let (same, red) = supported_order(&x, &auto, &o, chosen.clone());
+                assert!(
+                    red.is_none() && same.fit.loss == chosen.fit.loss,
+                    "{g} {sigma}"
+                );
+                let fixed = settings(Some(n), Some(m));
+                let refit = super::super::identify_with(&x, &fixed, &o).unwrap();
+                let (kept, red) = supported_order(&x, &fixed, &o, refit);
+                assert!(red.is_none(), "{g} {sigma}: ({n}, {m}) lowered: {red:?}");
+                assert_eq!((kept.fit.n, kept.fit.m), (n, m), "{g} {sigma}");
+            }
+        }
+    }
+
     /// `y` of `k e^(-theta s)/(tau s + 1) + d` from rest under the piecewise-constant input of
     /// `switches` (`u = 0` before the first), in closed form: each jump `du` at `s_j` adds
     /// `du (d + k (1 - e^(-(t - s_j - theta)/tau)))` from `t = s_j + theta` on (at it included).
@@ -1817,36 +1902,11 @@ mod tests {
     #[test]
     fn the_band_predicts_the_scatter_of_the_estimates() {
         use super::super::identify::tests::settings;
-        let g = Plant::parse("exp(-0.4s)/(s-1)").unwrap();
-        let relay = Relay {
-            high: 1.2,
-            low: -0.8,
-            hysteresis: 0.1,
-        };
         let (s, o) = (settings(Some(1), None), IdentOptions::default());
         let (mut est, mut pred) = (Vec::new(), vec![0.0; 4]);
         let runs = 40;
         for seed in 1..=runs {
-            let e = RelayExperiment {
-                relay,
-                integrator: false,
-                duration: 25.0,
-                dt: 0.01,
-                sampled: false,
-                noise_std: 0.03,
-                seed,
-                load: None,
-            };
-            let rec = relay_experiment(&g, &e).unwrap();
-            let x = Experiment {
-                t: rec.t,
-                u: rec.u,
-                y: rec.y,
-                switches: rec.switches,
-                dt: 0.01,
-                hysteresis: Some(0.1),
-                square: None,
-            };
+            let x = relay_record("exp(-0.4s)/(s-1)", 0.1, 25.0, 0.03, seed);
             let r = super::super::identify_with(&x, &s, &o).unwrap();
             let band = covariance_band(&x, &r, &s, &o).unwrap();
             let (p0, p1) = (&band.points[0], &band.points[10]);
@@ -1888,6 +1948,173 @@ mod tests {
         }
     }
 
+    /// The band's Jacobian by a second route: `(J'J)^-1 J' A J (J'J)^-1` from the rows'
+    /// regressors and a delay column by Richardson's extrapolation of central differences of
+    /// the rows' prediction (steps 2e-4 and 1e-4, error O(h^4), against the band's single
+    /// step of `1e-4 max(theta, 0.01 P)`), on noisy relay records (sigma 0.01): a first-order
+    /// fit with a delay of five samples, and the integrating refit of a plain record, whose
+    /// `a_0 = 0` is dropped from the parameters and whose rows start at the first output
+    /// transform. The parameters' deviations to 1e-5: the band's own step (5e-6 for the first)
+    /// leaves 1e-8 of the delay column, which the nearly collinear columns amplify about
+    /// seventyfold; a step of 2e-3 is off by 1e-4. A fit with one window more than its
+    /// parameters (delay included) gets no band, and says why.
+    #[test]
+    fn the_band_is_the_sandwich_of_the_fits_jacobian() {
+        use super::super::identify::tests::settings;
+        let o = IdentOptions::default();
+        for (g, order, dropped) in [
+            ("2 exp(-0.05s)/(s+1)", 1, false),
+            ("0.5 exp(-0.4s)/(s*(s+1))", 2, true),
+        ] {
+            let x = relay_record(g, 0.0, 40.0, 1e-3, 7);
+            let s = settings(Some(order), None);
+            let r = super::super::identify_with(&x, &s, &o).unwrap();
+            let f = &r.fit;
+            assert_eq!(f.a[0] == 0.0, dropped, "{g}: {:?}", f.a);
+            let band = covariance_band(&x, &r, &s, &o).unwrap();
+            let mut tr = transform_for(&x, &s, &o, r.windows.length);
+            tr.step = r.windows.step;
+            let w = windows(&x, f.n, &tr);
+            let off = usize::from(dropped);
+            let par: Vec<f64> = f.a[off..].iter().chain(&f.b).copied().collect();
+            let rows = |th: f64| build_rows(&x, &w, f.m, th, false, dropped, 0.0);
+            let predict = |th: f64| -> Vec<f64> {
+                rows(th)
+                    .phi
+                    .iter()
+                    .map(|row| row.iter().zip(&par).map(|(a, b)| a * b).sum())
+                    .collect()
+            };
+            let central = |h: f64| -> Vec<f64> {
+                let (p, m) = (predict(f.theta + h), predict(f.theta - h));
+                p.iter().zip(&m).map(|(a, b)| (a - b) / (2.0 * h)).collect()
+            };
+            let (d1, d2) = (central(2e-4), central(1e-4));
+
+            let r0 = rows(f.theta);
+            let (q, p) = (r0.r.len(), par.len());
+            let jac = DMatrix::from_fn(q, p + 1, |i, k| {
+                if k < p {
+                    r0.phi[i][k]
+                } else {
+                    (4.0 * d2[i] - d1[i]) / 3.0
+                }
+            });
+            let acf = row_noise_acf(&x, &w, dropped, &par[..f.a.len() - off], r.noise_std);
+            let cov = sandwich_covariance(jac, &acf).unwrap();
+            assert_eq!(band.parameter_std.len(), p + 1, "{g}");
+            for (k, sd) in band.parameter_std.iter().enumerate() {
+                let want = cov[(k, k)].sqrt();
+                assert!(
+                    (sd - want).abs() < 1e-5 * want,
+                    "{g}: parameter {k}: {sd} against {want}"
+                );
+            }
+            // the least window step that leaves p + 1 windows, then p + 2
+            let count = |step: f64| {
+                let mut t = tr;
+                t.step = step;
+                windows(&x, f.n, &t).t0.len()
+            };
+            let step_for = |n: usize| {
+                (1..)
+                    .map(|k| k as f64 * x.dt)
+                    .find(|&st| count(st) <= n)
+                    .unwrap()
+            };
+            for (n, ok) in [(p + 1, false), (p + 2, true)] {
+                let mut few = r.clone();
+                few.windows.step = step_for(n);
+                let mut t = tr;
+                t.step = few.windows.step;
+                assert_eq!(windows(&x, f.n, &t).t0.len(), n, "{g}");
+                match covariance_band(&x, &few, &s, &o) {
+                    Ok(_) => assert!(ok, "{g}: a band from {n} windows"),
+                    Err(e) => assert!(!ok && e.contains("too few windows"), "{g}: {n}: {e}"),
+                }
+            }
+        }
+    }
+
+    /// METHODS 11.4's type III plant.
+    const TYPE_III: &str = "(2s+1)*exp(-0.2s)/(s^2-0.4s+1)";
+
+    /// A noise-free record of [`TYPE_III`] under the square element (kq = 1, a kick of 0.05 at
+    /// 0.5 s), 40 s at dt = 0.01, its times shifted by `shift`.
+    fn type_iii_square_record(shift: f64) -> Experiment {
+        use crate::sim::experiment::{
+            process_experiment, ExperimentOutcome, OperatingPoint, ProcessExperiment,
+        };
+        let q = super::super::SquareParams {
+            kq: 1.0,
+            bias: 0.0,
+            umax: 50.0,
+            kick: 0.05,
+            kick_time: 0.5,
+        };
+        let lp = crate::process::LinearProcess::new(&Plant::parse(TYPE_III).unwrap()).unwrap();
+        let op = OperatingPoint {
+            x: vec![0.0; 2],
+            u: 0.0,
+            y: 0.0,
+        };
+        let pe = ProcessExperiment {
+            element: q.element(),
+            duration: 40.0,
+            dt: 0.01,
+            step: 0.01,
+            noise_std: 0.0,
+            seed: 1,
+            load: None,
+        };
+        let ExperimentOutcome::Record(r) = process_experiment(&lp, &op, &pe).unwrap() else {
+            panic!("the square element diverged")
+        };
+        let t = r.t.iter().map(|t| t + shift).collect();
+        let mut x = Experiment::from_record(t, r.u, r.y, None, true).unwrap();
+        x.square = Some(q);
+        x
+    }
+
+    /// The type check steers the automatic order (METHODS 12.1 step 4): on the square-element
+    /// record of the type III plant, the automatic choice passes and comes back as it is; a
+    /// first-order model put in its place (type I, which an oscillating square-element record
+    /// excludes) is replaced by the best structure by AIC whose type agrees, refitted at that
+    /// structure's order and numerator: (2, 1), the plant's own, within 1e-2 of its
+    /// coefficients (b0 comes back 0.993). A fixed order is never steered.
+    #[test]
+    fn the_type_check_steers_the_automatic_order() {
+        use super::super::identify::tests::settings;
+        let x = type_iii_square_record(0.0);
+        let o = IdentOptions::default();
+        let auto = settings(None, None);
+        let r = super::super::identify_with(&x, &auto, &o).unwrap();
+        let (same, note) = steer_by_type(&x, &auto, &o, r.clone());
+        assert!(note.is_none(), "{note:?}");
+        assert_eq!((same.fit.n, same.fit.m), (r.fit.n, r.fit.m));
+        let first = super::super::identify_with(&x, &settings(Some(1), Some(0)), &o).unwrap();
+        assert_eq!(type_check(&x, &first).map(|t| t.ok), Some(false));
+        let mut wrong = r.clone();
+        wrong.plant = first.plant.clone();
+        wrong.fit = first.fit.clone();
+        let (steered, note) = steer_by_type(&x, &auto, &o, wrong.clone());
+        let note = note.expect("steered");
+        assert!(
+            note.contains("is type I,") && note.contains("(2, 1)"),
+            "{note}"
+        );
+        assert_eq!((steered.fit.n, steered.fit.m), (2, 1));
+        assert!(type_check(&x, &steered).unwrap().ok);
+        // (2 s + 1) e^(-0.2 s)/(s^2 - 0.4 s + 1)
+        let (a, b) = (&steered.fit.a, &steered.fit.b);
+        for (v, want) in [(a[0], 1.0), (a[1], -0.4), (b[0], 1.0), (b[1], 2.0)] {
+            assert!((v - want).abs() < 1e-2, "{a:?} {b:?}");
+        }
+        assert!((steered.fit.theta - 0.2).abs() < 1e-2);
+        let (kept, note) = steer_by_type(&x, &settings(Some(1), Some(0)), &o, wrong);
+        assert!(note.is_none() && kept.fit.n == 1);
+    }
+
     /// The prediction replays the record's own experiment: for the true model, a record that
     /// starts at t = 100 s gives the measured figures again, to rounding (the same duration
     /// and sampling; a cycle still settling, so a longer replay would differ). A biased relay
@@ -1895,9 +2122,6 @@ mod tests {
     #[test]
     fn the_prediction_replays_the_records_experiment() {
         use super::super::identify::tests::settings;
-        use crate::sim::experiment::{
-            process_experiment, Element, ExperimentOutcome, OperatingPoint, ProcessExperiment,
-        };
         let (s, o) = (settings(Some(1), None), IdentOptions::default());
         let shift = |v: Vec<f64>| v.into_iter().map(|t| t + 100.0).collect::<Vec<f64>>();
         let g = Plant::parse("exp(-0.3s)/(s^2+0.4s+1)").unwrap();
@@ -1937,40 +2161,8 @@ mod tests {
             (m.amplitude - p.amplitude).abs() < 1e-9 * m.amplitude,
             "{m:?}\n{p:?}"
         );
-        let g3 = Plant::parse("(2s+1)*exp(-0.2s)/(s^2-0.4s+1)").unwrap();
-        let q = super::super::SquareParams {
-            kq: 1.0,
-            bias: 0.0,
-            umax: 50.0,
-            kick: 0.05,
-            kick_time: 0.5,
-        };
-        let lp = crate::process::LinearProcess::new(&g3).unwrap();
-        let op = OperatingPoint {
-            x: vec![0.0; 2],
-            u: 0.0,
-            y: 0.0,
-        };
-        let pe = ProcessExperiment {
-            element: Element::Square {
-                kq: q.kq,
-                bias: q.bias,
-                umax: q.umax,
-                kick: q.kick,
-                kick_time: q.kick_time,
-            },
-            duration: 40.0,
-            dt: 0.01,
-            step: 0.01,
-            noise_std: 0.0,
-            seed: 1,
-            load: None,
-        };
-        let ExperimentOutcome::Record(r) = process_experiment(&lp, &op, &pe).unwrap() else {
-            panic!("the square element diverged")
-        };
-        let mut x = Experiment::from_record(shift(r.t), r.u, r.y, None, true).unwrap();
-        x.square = Some(q);
+        let g3 = Plant::parse(TYPE_III).unwrap();
+        let x = type_iii_square_record(100.0);
         let (m, p) = (
             relay_figures(&x).unwrap(),
             predicted_cycle(&x, &g3, &s, &o).unwrap(),

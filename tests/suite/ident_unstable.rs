@@ -10,7 +10,7 @@ use loopstudio::ident::{
 use loopstudio::model::Plant;
 use loopstudio::process::LinearProcess;
 use loopstudio::sim::experiment::{
-    process_experiment, Element, ExperimentOutcome, OperatingPoint, ProcessExperiment,
+    process_experiment, ExperimentOutcome, OperatingPoint, ProcessExperiment,
 };
 use loopstudio::sim::relay::{relay_experiment, Relay, RelayExperiment};
 
@@ -41,13 +41,7 @@ fn square_record(expr: &str, kq: f64) -> Experiment {
         kick_time: 0.5,
     };
     let x = ProcessExperiment {
-        element: Element::Square {
-            kq,
-            bias: 0.0,
-            umax: 50.0,
-            kick: 0.05,
-            kick_time: 0.5,
-        },
+        element: sq.element(),
         duration: 40.0,
         dt: 0.01,
         step: 0.01,
@@ -209,31 +203,4 @@ fn static_square_record_says_why() {
         e.contains("static point") && (e.contains("y/u = -0.99") || e.contains("y/u = -1.00")),
         "{e}"
     );
-}
-
-/// METHODS 12.1 step 4 steers the automatic order: a choice of the wrong type (here the (1, 0)
-/// fit, type I, put in place of the automatic one) is replaced by the best-AIC structure whose
-/// type the square-element oscillation allows, with a note; a passing choice stays.
-#[test]
-fn automatic_order_is_steered_by_the_type_check() {
-    use loopstudio::ident::{identify_with, steer_by_type};
-    let sq = square_record(TYPE_III, 1.0);
-    let o = IdentOptions::default();
-    let auto = IdentSettings {
-        order: None,
-        numerator: None,
-        ..settings(2, 1)
-    };
-    let r = identify_with(&sq, &auto, &o).unwrap();
-    assert!(r.candidates.len() >= 4);
-    let (same, note) = steer_by_type(&sq, &auto, &o, r.clone());
-    assert!(note.is_none() && (same.fit.n, same.fit.m) == (r.fit.n, r.fit.m));
-    let first = identify(&sq, &settings(1, 0)).unwrap();
-    let mut wrong = r.clone();
-    wrong.plant = first.plant;
-    wrong.fit = first.fit;
-    let (steered, note) = steer_by_type(&sq, &auto, &o, wrong);
-    assert!(note.unwrap().contains("type I"));
-    assert!(type_check(&sq, &steered).unwrap().ok);
-    assert_eq!((steered.fit.n, steered.fit.m), (2, 1));
 }
