@@ -106,6 +106,15 @@ fn negative_axis_crossing(a: Complex64, b: Complex64) -> i64 {
     }
 }
 
+/// Whether the chord from `L(w_i-1)` to `L(w_i)` may miss a turn of `1 + L` around the origin:
+/// when it is longer than half the distance of either end from `-1` (`d2_prev`, `d2` are
+/// `|1 + L|^2` at the ends), outside the small-gain region where both `|L| <= 1/2` (there
+/// `1 + L` stays in the right half-plane). Then the count goes to the full analysis.
+#[inline]
+fn chord_may_miss(l_prev: Complex64, l: Complex64, d2_prev: f64, d2: f64) -> bool {
+    (l - l_prev).norm_sqr() > 0.25 * d2.min(d2_prev) && l.norm_sqr().max(l_prev.norm_sqr()) > 0.25
+}
+
 /// `|z|` without `hypot`'s overflow care: the loop's values stay far inside the range where
 /// `re^2 + im^2` is finite, and the square root is several times faster.
 #[inline]
@@ -437,11 +446,7 @@ impl FastEval {
                 start = one_l.arg();
             } else {
                 crossings += negative_axis_crossing(prev, one_l);
-                if (l - l_prev).norm_sqr() > 0.25 * s2.min(prev.norm_sqr())
-                    && l2.max(l_prev.norm_sqr()) > 0.25
-                {
-                    suspicious = true;
-                }
+                suspicious |= chord_may_miss(l_prev, l, prev.norm_sqr(), s2);
             }
             prev = one_l;
             l_prev = l;
@@ -493,10 +498,29 @@ impl FastEval {
         }
     }
 
-    /// Closed-loop stability from the winding on the grid (the Nyquist count with the arc at
-    /// `w = 0` for the loop's integrators), or from the full analysis where the grid's count is
-    /// not clean (a jump of L between neighbours near -1, or a fractional count).
+    /// Closed-loop stability from the winding on the grid ([`Self::grid_rhp_count`]), or from
+    /// the full analysis where the grid's count is not clean.
     fn stable(&self, p: &Pid, pass: &GridPass) -> bool {
+        match self.grid_rhp_count(p, pass) {
+            Some(z) => z == 0,
+            None => {
+                let lp = OpenLoop {
+                    tf: p.feedback_tf().mul(&self.plant.tf),
+                    delay: self.plant.delay,
+                };
+                matches!(crate::analysis::closed_loop_rhp(&lp), Ok(Some(0)))
+            }
+        }
+    }
+
+    /// The closed loop's right-half-plane poles by the Nyquist count on the grid: `Z = P - N`,
+    /// `N` the counter-clockwise turns of `1 + L` along the grid, closed by the arc at `w = 0`
+    /// for the loop's integrators (a quarter turn clockwise each on the way in and out, `-m0
+    /// pi` in all) or, without integrators, the jump from `arg(1 + L(-j w0))` to the first
+    /// point, and by the mirror image below the real axis. `None` where the count is not clean:
+    /// a chord that may miss a turn ([`chord_may_miss`]) or a count more than 0.1 from a whole
+    /// number.
+    fn grid_rhp_count(&self, p: &Pid, pass: &GridPass) -> Option<i64> {
         let pi = std::f64::consts::PI;
         let start = pass.start;
         let m0 = self.m0 + usize::from(p.ki != 0.0);
@@ -508,15 +532,7 @@ impl FastEval {
         let total = 2.0 * (pass.unwrap - start) + arc0 - 2.0 * pass.last.arg();
         let z = -total / (2.0 * pi) + self.open_rhp as f64;
         let zr = z.round();
-        let mut stable = zr == 0.0 && (z - zr).abs() < 0.1;
-        if pass.suspicious || (z - zr).abs() >= 0.1 {
-            let lp = OpenLoop {
-                tf: p.feedback_tf().mul(&self.plant.tf),
-                delay: self.plant.delay,
-            };
-            stable = matches!(crate::analysis::closed_loop_rhp(&lp), Ok(Some(0)));
-        }
-        stable
+        (!pass.suspicious && (z - zr).abs() < 0.1).then_some(zr as i64)
     }
 
     /// The set-point ISE beyond the grid: `|E_r|^2 = |1 - G C_r S|^2/w^2`; beyond `w_hi` the
@@ -1420,5 +1436,103 @@ mod tests {
         assert!(f.stable && d.is_some());
         let (f, d) = fe.eval_with_gradients(&pid(3.0, 0.8, 0.0, 0.0, 1.0, 1.0), &needs);
         assert!(!f.stable && d.is_none());
+    }
+
+    /// The chord rule by hand, at both sides of its bounds: a chord of 0.5 from `L = -0.8`
+    /// (distance 0.2 from -1: the bound is 0.1) may miss, one of 0.09 may not; a chord of 0.6
+    /// next to `L = 3` (distance 4, bound 2) may not, one of 2.1 may; in the small-gain region
+    /// (`|L| <= 1/2` at both ends) no chord is suspicious, however close to its bound.
+    #[test]
+    fn the_chord_rule_by_hand() {
+        let c = Complex64::new;
+        let d2 = |l: Complex64| (1.0 + l).norm_sqr();
+        for (a, b, want) in [
+            (c(-0.8, 0.0), c(-0.8, 0.5), true),
+            (c(-0.8, 0.0), c(-0.8, 0.09), false),
+            (c(-0.8, 0.0), c(-0.8, 0.11), true),
+            (c(3.0, 0.0), c(3.0, 0.6), false),
+            (c(3.0, 0.0), c(3.0, 2.1), true),
+            (c(3.0, 0.0), c(3.0, 1.9), false),
+            (c(0.4, 0.0), c(-0.2, 0.0), false),
+            (c(0.0, 0.45), c(0.0, -0.45), false),
+            (c(0.0, 0.55), c(0.0, -0.45), true),
+        ] {
+            assert_eq!(chord_may_miss(a, b, d2(a), d2(b)), want, "{a} to {b}");
+            assert_eq!(chord_may_miss(b, a, d2(b), d2(a)), want, "{b} to {a}");
+        }
+    }
+
+    /// The closed loop's right-half-plane poles by the grid's Nyquist count against a second
+    /// method: the roots of the characteristic polynomial `den + num` of delay-free loops, and
+    /// the full analysis for delayed ones; stable loops and loops with one or two closed-loop
+    /// poles in the right half-plane, open loops stable, integrating (once and twice) and
+    /// unstable, a negative static gain. Every count here is clean but one: a loop that passes
+    /// -1 closer than twice the grid's chords there is left to the full analysis.
+    #[test]
+    fn the_grids_nyquist_count_against_the_closed_loop_poles() {
+        for (g, kp, ki, kd) in [
+            ("1/(s+1)^3", 2.0, 0.0, 0.0),
+            ("1/(s+1)^3", 10.0, 0.0, 0.0),
+            ("1/((s+1)*(0.2s+1))", 3.0, 2.0, 0.2),
+            ("1/(s-1)", 0.5, 0.0, 0.0),
+            ("1/(s-1)", 3.0, 1.0, 0.0),
+            ("(s+2)/((s-1)*(s+3))", 6.0, 2.0, 0.0),
+            ("1/s^2", 1.0, 0.1, 1.5),
+            ("1/s^2", 1.0, 0.5, 0.0),
+            ("-1/(s+1)", 2.0, 0.0, 0.0),
+            ("exp(-s)/(s+1)", 0.7925, 0.967, 0.345),
+            ("exp(-s)/(s+1)", 3.0, 0.5, 0.0),
+            ("exp(-0.4s)/(s-1)", 2.253, 1.53, 0.438),
+            ("exp(-0.4s)/(s-1)", 0.5, 0.1, 0.0),
+            ("exp(-s)/s", 0.35, 0.026, 0.0),
+            ("exp(-s)/s", 2.0, 0.2, 0.0),
+            ("-exp(-s)/(s+1)", 0.5, 0.5, 0.0),
+        ] {
+            let plant = Plant::parse(g).unwrap();
+            let p = pid(kp, ki, kd, 0.1 * kd, 1.0, 1.0);
+            let fe = FastEval::new(&plant).unwrap();
+            let pass = fe.grid_pass(&p, &Needs::all(), false);
+            let z = fe.grid_rhp_count(&p, &pass);
+            let lp = OpenLoop {
+                tf: p.feedback_tf().mul(&plant.tf),
+                delay: plant.delay,
+            };
+            let want = if plant.delay == 0.0 {
+                let cl = lp.tf.den.add(&lp.tf.num).roots();
+                cl.iter().filter(|r| r.re > 0.0).count()
+            } else {
+                crate::analysis::closed_loop_rhp(&lp).unwrap().unwrap()
+            };
+            if g == "1/(s+1)^3" && kp == 10.0 {
+                // L passes -1 at a distance of 0.25 where the grid's chords are 0.2 long
+                assert!(pass.suspicious && z.is_none());
+            } else {
+                assert_eq!(z, Some(want as i64), "{g} kp = {kp} ki = {ki} kd = {kd}");
+            }
+            assert_eq!(fe.eval(&p, false).stable, want == 0, "{g} kp = {kp}");
+        }
+    }
+
+    /// Where the grid misses a turn, the verdict is the full analysis': P = 10 on `1/(s+1)^3`
+    /// (two closed-loop poles in the right half-plane) on a grid of one cell, from `w = 0.3`
+    /// (`L` in the lower right, |L| = 8.8) to `w = 3` (the upper right): the chord passes right
+    /// of -1 while the response crosses the negative real axis at `L = -1.25`. The chord is
+    /// suspicious, the grid's count withheld, and the loop unstable.
+    #[test]
+    fn a_missed_turn_goes_to_the_full_analysis() {
+        let plant = Plant::parse("1/(s+1)^3").unwrap();
+        let cell = [0.3, 3.0];
+        let coarse = FastEval {
+            w: cell.to_vec(),
+            g: cell.iter().map(|&w| plant.freq_response(w)).collect(),
+            ..FastEval::new(&plant).unwrap()
+        };
+        for (kp, stable) in [(10.0, false), (2.0, true)] {
+            let p = pid(kp, 0.0, 0.0, 0.0, 1.0, 1.0);
+            let pass = coarse.grid_pass(&p, &Needs::all(), false);
+            assert!(pass.suspicious, "kp = {kp}");
+            assert_eq!(coarse.grid_rhp_count(&p, &pass), None);
+            assert_eq!(coarse.stable(&p, &pass), stable, "kp = {kp}");
+        }
     }
 }
