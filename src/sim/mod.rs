@@ -17,7 +17,10 @@
 //! and 1/20 of the slowest time scale: the level rises where the latest `u` is one cubic over a
 //! doubled step to 1e-8 of its largest value, falls where the stretch of the delay line a step
 //! reads is not, and restarts at 0 where a jump or kink of `u` reaches the plant. The delay
-//! line is then a piecewise cubic with samples wherever a step ended.
+//! line is then a piecewise cubic with samples wherever a step ended. A delay-free loop without
+//! direct feedthrough grows its step the same way up to `slow / 20`, tested on the error's
+//! cubic (its inputs are constant after t = 0, so every step is exact; see
+//! `StepRun::free_step_ticks`).
 //!
 //! Inputs: a unit set-point step (`e = r - y`) or a unit load step at the plant input
 //! (`y = G (u + d)`, `r = 0`, `e = -y`). Metrics: ISE, IAE, ITAE (Simpson's rule on the Hermite
@@ -1155,6 +1158,9 @@ struct Stepper {
     /// steps taken at this level
     at_level: usize,
     max_level: u32,
+    /// a delay-free loop's error and its slope at the latest step ends at this level (the
+    /// first one the start of the level's first step), at most five
+    ends: Vec<(f64, f64)>,
 }
 
 /// The loop's signals at a sample: the delayed plant input `w` (right limit) and its slope, the
@@ -1311,15 +1317,17 @@ impl StepRun<'_> {
         false
     }
 
-    /// The largest step level of this run: steps of `2^level` ticks grow only in a delayed loop
-    /// with the default step and horizon (no noise, no output limits), up to the delay itself
-    /// and `slow / MIN_STEPS_PER_SLOW`.
+    /// The largest step level of this run: steps of `2^level` ticks grow only with the default
+    /// step and horizon (no noise, no output limits), in a delayed loop up to the delay itself,
+    /// in a delay-free one without direct feedthrough, and to `slow / MIN_STEPS_PER_SLOW`.
     fn max_level(&self) -> u32 {
-        if !self.sys.delayed || !doubling_allowed(self.s, self.ctrl.limits.is_some()) {
+        // a delay-free loop needs the error's slopes at the step ends (no direct feedthrough)
+        let free_ok = !self.sys.delayed && self.sys.half.is_none();
+        if !(self.sys.delayed || free_ok) || !doubling_allowed(self.s, self.ctrl.limits.is_some()) {
             return 0;
         }
         let mut level = 0;
-        while (2usize << level) <= self.nd
+        while (!self.sys.delayed || (2usize << level) <= self.nd)
             && (2u64 << level) as f64 * self.dt * MIN_STEPS_PER_SLOW <= self.slow
         {
             level += 1;
@@ -1338,12 +1346,15 @@ impl StepRun<'_> {
         if st.max_level == 0 {
             return 1;
         }
-        let a = k - self.nd as i64;
         let rel = if self.s.screening {
             SCREENING_TOLERANCE
         } else {
             DOUBLING_TOLERANCE
         };
+        if !self.sys.delayed {
+            return self.free_step_ticks(st, rel * self.m.peak_e.max(f64::MIN_POSITIVE));
+        }
+        let a = k - self.nd as i64;
         let tol = rel * self.m.u_scale.max(f64::MIN_POSITIVE);
         if a == 0 || (a > 0 && self.line.breaks_at(self.line.cursor, a)) {
             st.level = 0;
@@ -1362,6 +1373,33 @@ impl StepRun<'_> {
         }
         while st.level > 0 && !self.delayed_fits(a, 1 << st.level, tol) {
             st.level -= 1;
+            st.at_level = 0;
+        }
+        st.at_level += 1;
+        1 << st.level
+    }
+
+    /// The step of a delay-free loop: after `t = 0` its inputs are constant, so a step of any
+    /// length is exact, and only the error's cubic between the step ends (from their values
+    /// and slopes, which the integrals and the settling test use) limits it. The level rises
+    /// by one after four steps at a level when the latest two double steps of the error are
+    /// each one cubic to within `tol`; it never falls (the response is a sum of decaying
+    /// modes).
+    fn free_step_ticks(&self, st: &mut Stepper, tol: f64) -> i64 {
+        if st.at_level >= 4 && st.level < st.max_level {
+            let h = (1i64 << st.level) as f64 * self.dt;
+            let n = st.ends.len();
+            let one_cubic = |p: (f64, f64), mid: (f64, f64), q: (f64, f64)| {
+                let c = discretize::hermite(p.0, p.1, q.0, q.1, 2.0 * h);
+                (c[0] + h * (c[1] + h * (c[2] + h * c[3])) - mid.0).abs() <= tol
+            };
+            if n >= 5 {
+                let e = &st.ends[n - 5..];
+                if one_cubic(e[0], e[1], e[2]) && one_cubic(e[2], e[3], e[4]) {
+                    st.level += 1;
+                    st.ends.drain(..n - 1);
+                }
+            }
             st.at_level = 0;
         }
         st.at_level += 1;
@@ -1390,6 +1428,7 @@ impl StepRun<'_> {
             level: 0,
             at_level: 0,
             max_level: self.max_level(),
+            ends: Vec::new(),
         };
         // the propagation over `2^level` base steps, made when first needed
         let mut longer: Vec<Option<Flat>> = (0..st.max_level).map(|_| None).collect();
@@ -1495,6 +1534,15 @@ impl StepRun<'_> {
             }
             self.m
                 .add_step(t, dt, (e, e_mid, e_end), slopes, self.s.tise_power);
+            if let (false, Some((d0, d1))) = (sys.delayed, slopes) {
+                if st.ends.is_empty() {
+                    st.ends.push((e, d0));
+                }
+                if st.ends.len() == 5 {
+                    st.ends.remove(0);
+                }
+                st.ends.push((e_end, d1));
+            }
             // the largest y inside the step (only a set-point step reports it, as the overshoot)
             if self.input == StepInput::Setpoint {
                 match slopes {

@@ -1,4 +1,4 @@
-//! The step growth of the delayed-loop simulation (issue 12): steps of `2^level` base steps,
+//! The step growth of the simulation (issue 12): steps of `2^level` base steps,
 //! the level rising where the controller output is smooth and falling where the stretch of the
 //! delay line a step reads is not (a kick's echo). Checked against the Parseval ISE (an
 //! independent frequency-domain integral) and against the same loop simulated with a fixed
@@ -44,8 +44,38 @@ fn controller(spec: &str, g: &Plant) -> Controller {
 
 #[test]
 fn doubled_steps_keep_the_integrals_of_the_fixed_step() {
-    let mut doubled_somewhere = 0;
-    for (c, g) in LOOPS {
+    let (doubled, _, _) = against_the_fixed_step(&LOOPS, 0.75);
+    // the doubling is not a dead branch: most of these runs take far fewer steps
+    assert!(doubled >= 4, "{doubled} of 16 runs doubled their step");
+}
+
+/// Delay-free loops (a fast lag chain of the AMIGO batch's P5 with lags down to 0.001 s, four
+/// equal lags, a non-minimum-phase zero, a lightly damped pair, an integrator, an unstable
+/// pole): after t = 0 their inputs are constant, so their steps grow with the error's
+/// smoothness. Every run takes fewer steps than the first step fixed would (the lightly damped
+/// pair's ringing about half; the 12 runs 22,000 instead of 216,000), with the same integrals,
+/// overshoot and settling time.
+#[test]
+fn delay_free_loops_grow_their_steps_too() {
+    const FREE: [(&str, &str); 6] = [
+        ("simc", "1/((1+s)*(1+0.1*s)*(1+0.01*s)*(1+0.001*s))"),
+        ("pid:kc=1.1,ti=2.2,td=0.6,n=10", "1/(s+1)^4"),
+        ("pid:kc=0.4,ti=2.5,td=0.5,n=10", "(1-2*s)/(s+1)^3"),
+        ("pi:kc=0.05,ti=1", "9/((s+1)*(s^2+0.2*s+9))"),
+        ("pid:kc=2,ti=4,td=0.5,n=10", "1/(s*(s+1))"),
+        ("pid:kc=3,ti=2,td=0.2,n=10", "1/((s-1)*(0.2s+1))"),
+    ];
+    let (grown, steps, fixed) = against_the_fixed_step(&FREE, 0.6);
+    assert_eq!(grown, 12, "{grown} of 12 runs grew their step");
+    assert!(steps < 0.15 * fixed, "{steps} steps against {fixed} fixed");
+}
+
+/// Each loop's load and set-point responses against the Parseval ISE and a fixed step a
+/// quarter of the first; returns how many runs took fewer than `fraction` of the steps of the
+/// first step fixed, and the steps taken and that count, summed over the runs.
+fn against_the_fixed_step(loops: &[(&str, &str)], fraction: f64) -> (usize, f64, f64) {
+    let (mut doubled_somewhere, mut steps, mut fixed) = (0, 0.0, 0.0);
+    for &(c, g) in loops {
         let g = Plant::parse(g).unwrap();
         let c = controller(c, &g);
         for input in [StepInput::Load, StepInput::Setpoint] {
@@ -61,9 +91,11 @@ fn doubled_steps_keep_the_integrals_of_the_fixed_step() {
                 (f.horizon / f.dt).round(),
                 "a fixed step never doubles"
             );
-            if (r.steps as f64) < 0.75 * r.horizon / r.dt {
+            if (r.steps as f64) < fraction * r.horizon / r.dt {
                 doubled_somewhere += 1;
             }
+            steps += r.steps as f64;
+            fixed += r.horizon / r.dt;
             let p = ise_parseval(&c, &g, input).unwrap();
             let ise = r.ise.unwrap();
             // the default step's own accuracy (about 1e-6) with or without doubling
@@ -99,11 +131,7 @@ fn doubled_steps_keep_the_integrals_of_the_fixed_step() {
             }
         }
     }
-    // the doubling is not a dead branch: most of these runs take far fewer steps
-    assert!(
-        doubled_somewhere >= 4,
-        "{doubled_somewhere} of 16 runs doubled their step"
-    );
+    (doubled_somewhere, steps, fixed)
 }
 
 #[test]
