@@ -1513,6 +1513,34 @@ mod tests {
         }
     }
 
+    /// The count closes the contour from the grid's top the short way back to `1 + L = 1`: on
+    /// the grid of `1/(s+1)^3` cut at `w = 1`, where `1 + L = 0.5 - 0.5j` for P = 2 (the rest
+    /// of the curve, crossing the negative real axis at `L = -1/4`, winds around nothing), the
+    /// loop still counts no closed-loop pole in the right half-plane.
+    #[test]
+    fn the_count_closes_the_contour_from_the_grids_top() {
+        let plant = Plant::parse("1/(s+1)^3").unwrap();
+        let fe = FastEval::new(&plant).unwrap();
+        let keep: Vec<usize> = (0..fe.w.len())
+            .filter(|&i| fe.w[i] <= 1.0 + 1e-12)
+            .collect();
+        let cut = FastEval {
+            w: keep.iter().map(|&i| fe.w[i]).collect(),
+            g: keep.iter().map(|&i| fe.g[i]).collect(),
+            ..FastEval::new(&plant).unwrap()
+        };
+        assert!(
+            (cut.w[cut.w.len() - 1] - 1.0).abs() < 1e-9,
+            "{:?}",
+            cut.w.last()
+        );
+        let p = pid(2.0, 0.0, 0.0, 0.0, 1.0, 1.0);
+        let pass = cut.grid_pass(&p, &Needs::all(), false);
+        let top = Complex64::new(0.5, -0.5);
+        assert!((pass.last - top).norm() < 1e-12, "{}", pass.last);
+        assert_eq!(cut.grid_rhp_count(&p, &pass), Some(0));
+    }
+
     /// Where the grid misses a turn, the verdict is the full analysis': P = 10 on `1/(s+1)^3`
     /// (two closed-loop poles in the right half-plane) on a grid of one cell, from `w = 0.3`
     /// (`L` in the lower right, |L| = 8.8) to `w = 3` (the upper right): the chord passes right
