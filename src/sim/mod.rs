@@ -1383,8 +1383,9 @@ impl StepRun<'_> {
     /// length is exact, and only the error's cubic between the step ends (from their values
     /// and slopes, which the integrals and the settling test use) limits it. The level rises
     /// by one after four steps at a level when the latest two double steps of the error are
-    /// each one cubic to within `tol`; it never falls (the response is a sum of decaying
-    /// modes).
+    /// each one cubic to within `tol` (of the largest |e| so far); it never falls: the
+    /// response is a fixed sum of modes, whose higher derivatives only shrink against the
+    /// error's peak as the fast ones decay (a growing mode grows with the peak).
     fn free_step_ticks(&self, st: &mut Stepper, tol: f64) -> i64 {
         if st.at_level >= 4 && st.level < st.max_level {
             let h = (1i64 << st.level) as f64 * self.dt;
