@@ -494,7 +494,8 @@ fn write_both(stem: &Path, d: &Drawing) -> Result<(), String> {
         let mut enc = png::Encoder::new(&mut bytes, w, h);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        // fdeflate: about ten times faster than the default level, for files a few per cent larger
+        // fdeflate: the AMIGO batch's report 0.09 s faster than the default level, for files
+        // about twice as large (still 0.1-0.25 MB a page of small multiples)
         enc.set_compression(png::Compression::Fast);
         let mut w = enc.write_header().map_err(|e| e.to_string())?;
         w.write_image_data(&buf).map_err(|e| e.to_string())?;

@@ -51,23 +51,30 @@ fn doubled_steps_keep_the_integrals_of_the_fixed_step() {
 
 /// Delay-free loops (a fast lag chain of the AMIGO batch's P5 with lags down to 0.001 s, four
 /// equal lags, a non-minimum-phase zero, a lightly damped pair, an integrator, an unstable
-/// pole): after t = 0 their inputs are constant, so their steps grow with the error's
-/// smoothness. Every run takes fewer steps than the first step fixed would (the lightly damped
-/// pair's ringing about half; the 12 runs 22,000 instead of 216,000), with the same integrals,
-/// overshoot and settling time.
+/// pole, a static gain of 200, a negative gain, a lag of 1e-5 s): after t = 0 their inputs
+/// are constant, so their steps grow with the error's smoothness. Every run takes fewer steps
+/// than the first step fixed would (the lightly damped pair and the gain of 200 about half;
+/// the 18 runs 27,212 instead of 1,426,142), with the same integrals, overshoot and settling
+/// time.
 #[test]
 fn delay_free_loops_grow_their_steps_too() {
-    const FREE: [(&str, &str); 6] = [
+    const FREE: [(&str, &str); 9] = [
         ("simc", "1/((1+s)*(1+0.1*s)*(1+0.01*s)*(1+0.001*s))"),
         ("pid:kc=1.1,ti=2.2,td=0.6,n=10", "1/(s+1)^4"),
         ("pid:kc=0.4,ti=2.5,td=0.5,n=10", "(1-2*s)/(s+1)^3"),
         ("pi:kc=0.05,ti=1", "9/((s+1)*(s^2+0.2*s+9))"),
         ("pid:kc=2,ti=4,td=0.5,n=10", "1/(s*(s+1))"),
         ("pid:kc=3,ti=2,td=0.2,n=10", "1/((s-1)*(0.2s+1))"),
+        ("pi:kc=0.01,ti=0.5", "200/((s+1)*(0.5s+1))"),
+        (
+            "pid:kc=-0.8,ti=2,td=0.3,n=10",
+            "-1.5/((s+1)*(0.5s+1)*(0.2s+1))",
+        ),
+        ("pi:kc=0.6,ti=1.2", "1/((s+1)*(1e-5s+1))"),
     ];
-    let (grown, steps, fixed) = against_the_fixed_step(&FREE, 0.6);
-    assert_eq!(grown, 12, "{grown} of 12 runs grew their step");
-    assert!(steps < 0.15 * fixed, "{steps} steps against {fixed} fixed");
+    let (grown, steps, fixed) = against_the_fixed_step(&FREE, 0.7);
+    assert_eq!(grown, 18, "{grown} of 18 runs grew their step");
+    assert!(steps < 0.05 * fixed, "{steps} steps against {fixed} fixed");
 }
 
 /// Each loop's load and set-point responses against the Parseval ISE and a fixed step a
