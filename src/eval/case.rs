@@ -2,12 +2,12 @@
 //! of the loop, the unit load and set-point steps), into flat rows that every report sink reads.
 
 use super::task::{Case, Task};
-use crate::analysis::{analyze_loop, analyze_plant, StepInput};
+use crate::analysis::{analyze_loop, analyze_plant};
 use crate::controller::{Controller, PidForm};
 use crate::design::optimal::{design, DesignStatus};
 use crate::design::rules::{tune, TuneOutcome};
 use crate::model::Plant;
-use crate::sim::{simulate_with_verdict, SimSettings};
+use crate::sim::{simulate_load_and_setpoint, SimSettings};
 use serde::{Deserialize, Serialize};
 
 /// One row: a controller on a case (or the plant alone), with every metric.
@@ -249,18 +249,16 @@ pub fn measure(case: &Case, c: &Controller, row: &mut Row, responses: bool) {
         }
     }
     // the loop is stable (the analysis' Nyquist verdict, returned on above otherwise)
-    let s = SimSettings::default();
     let rec = SimSettings {
         record: responses,
         ..Default::default()
     };
-    if let Ok(r) = simulate_with_verdict(c, &case.plant, StepInput::Load, &rec, true) {
-        row.iae_load = r.iae;
-        row.ise_load = r.ise;
-        row.itae_load = r.itae;
-        row.load_response = r.trace.map(|tr| thin(&tr.t, &tr.y, 32));
-    }
-    if let Ok(r) = simulate_with_verdict(c, &case.plant, StepInput::Setpoint, &s, true) {
+    // one run gives both where it can: y_r = C_r y_d (see `simulate_load_and_setpoint`)
+    if let Ok((l, r)) = simulate_load_and_setpoint(c, &case.plant, &rec, true) {
+        row.iae_load = l.iae;
+        row.ise_load = l.ise;
+        row.itae_load = l.itae;
+        row.load_response = l.trace.map(|tr| thin(&tr.t, &tr.y, 32));
         row.iae_setpoint = r.iae;
         row.ise_setpoint = r.ise;
         row.overshoot = r.overshoot;

@@ -29,6 +29,13 @@
 //! total variation of `u`. By default the horizon runs until |e| and its slope stay below
 //! `QUIET` (1e-6) of the peak for a stretch of twice the slowest time scale, and the exponential
 //! tail beyond is added, so the error integrals are complete.
+//!
+//! One load run can carry the set-point response as well ([`simulate_load_and_setpoint`]):
+//! for any linear loop `y_d = G S d` and `y_r = G S C_r r`, so `y_r = C_r y_d`, the load
+//! response filtered by the set-point controller. The filter is read from the controller's own
+//! modes where it can be (a PID, a one-degree-of-freedom controller) or appended to the state,
+//! and propagates exactly with the loop; its step grows only where the set-point error is one
+//! cubic as well.
 
 pub mod discretize;
 pub mod engine;
@@ -474,7 +481,31 @@ impl<'a> StepPlan<'a> {
 
     /// Integrate the loop; `closed_loop_stable` is the verdict on [`StepPlan::open_loop`].
     pub fn run(self, closed_loop_stable: bool) -> Result<SimResult, SimError> {
-        let (fast, slow) = time_scales(self.c, &self.plant, self.input);
+        Ok(self.run_with(closed_loop_stable, false)?.0)
+    }
+
+    /// Whether a load run of this plan can carry the set-point response as well (see
+    /// [`simulate_load_and_setpoint`]): a delayed loop with the default step and horizon, no
+    /// noise, no output limits and no weighted integral.
+    fn carries_setpoint(&self) -> bool {
+        self.input == StepInput::Load
+            && self.plant.delay > 0.0
+            && doubling_allowed(self.s, self.ctrl.limits.is_some())
+            && self.s.tise_power == 0
+    }
+
+    /// [`StepPlan::run`]; `with_setpoint` (where [`StepPlan::carries_setpoint`]): the set-point
+    /// response too, from the same run.
+    fn run_with(
+        self,
+        closed_loop_stable: bool,
+        with_setpoint: bool,
+    ) -> Result<(SimResult, Option<SimResult>), SimError> {
+        let with_setpoint = with_setpoint && self.carries_setpoint();
+        let (mut fast, slow) = time_scales(self.c, &self.plant, self.input);
+        if with_setpoint {
+            fast = fast.min(time_scales(self.c, &self.plant, StepInput::Setpoint).0);
+        }
         let s = self.s;
         // the step resolves the fast scale, down to a floor: a run that cannot double its step
         // takes at most 40,000 steps per settling stretch (2 slow), one that can 1,600,000
@@ -508,6 +539,7 @@ impl<'a> StepPlan<'a> {
             d_val,
             s.noise_std,
             dt,
+            with_setpoint,
         )?;
         let stretch = 2.0 * slow.max(self.plant.delay);
         let max_steps = step_budget(s, slow, stretch, dt)?;
@@ -527,12 +559,51 @@ impl<'a> StepPlan<'a> {
             line: DelayLine::new(nd, dt),
             last_dt: dt,
             m: Metrics::default(),
+            sp: with_setpoint.then(SetpointTrack::default),
         };
         let mut out = run.integrate();
         let stable = closed_loop_stable && !run.m.diverged;
         out.delay_neglected = self.delay_neglected;
-        Ok(run.m.result(self.input, stable, r_val, s, dt, out))
+        let setpoint = run.sp.take().map(|mut sp| {
+            let mut r = sp.m.result(StepInput::Setpoint, stable, 1.0, s, dt, out);
+            // the load run's u is not the set-point response's
+            r.total_variation = None;
+            r.trace = None;
+            r
+        });
+        Ok((
+            run.m.result(self.input, stable, r_val, s, dt, out),
+            setpoint,
+        ))
     }
+}
+
+/// The unit load and set-point responses of the loop of `c` and `g` (in that order), with the
+/// closed-loop stability verdict given. A delayed loop with the default settings takes both
+/// from one run, the set-point response as `y_r = C_r y_d` (exact for any linear loop; see
+/// `SetpointOutput`), so its metrics carry the same accuracy as the load run's; its
+/// `total_variation` (of the set-point run's `u`, which that run does not have) is `None`.
+/// Any other loop or settings: two runs, as [`simulate_with_verdict`].
+pub fn simulate_load_and_setpoint(
+    c: &Controller,
+    g: &Plant,
+    load: &SimSettings,
+    closed_loop_stable: bool,
+) -> Result<(SimResult, SimResult), SimError> {
+    let plan = StepPlan::new(c, g, StepInput::Load, load)?;
+    if plan.carries_setpoint() {
+        if let (l, Some(r)) = plan.run_with(closed_loop_stable, true)? {
+            return Ok((l, r));
+        }
+        unreachable!("a plan that carries the set-point response returns it");
+    }
+    let l = plan.run(closed_loop_stable)?;
+    let sp = SimSettings {
+        record: false,
+        ..load.clone()
+    };
+    let r = simulate_with_verdict(c, g, StepInput::Setpoint, &sp, closed_loop_stable)?;
+    Ok((l, r))
 }
 
 /// Whether these settings let the step grow once the loop is smooth (see
@@ -656,9 +727,118 @@ struct LoopSystem {
     cca: DVector<f64>,
     ccbr: f64,
     ccby: f64,
+    /// a load run's set-point output `y_r = C_r y` (see [`SetpointOutput`])
+    sp: Option<SetpointOutput>,
+}
+
+/// The set-point response of a delayed load run: for any linear loop `y_d = G S d` and
+/// `y_r = G S C_r r`, so the unit set-point response is the unit load response filtered by the
+/// set-point controller, `y_r = C_r y_d`. The filter `q' = ac q + br y`, `y_r = cc q + dr y`
+/// (the controller's own set-point path, driven by the load run's output) is appended to the
+/// load run's state; `y_r` and `y_r'` are then linear in the state `z = [xp; xc; q]` and the
+/// delayed plant input `w` (and `w'`), and propagate exactly with it. Where the set-point path
+/// drives each controller mode as the feedback path does, times a factor (a PID: `ac` is
+/// diagonal; a one-degree-of-freedom controller: `br = -by`), `q = F xc` is read from the
+/// controller's own state (`xc' = ac xc + by y` in a load run, from zero) and not appended.
+struct SetpointOutput {
+    y_z: Vec<f64>,
+    y_w: f64,
+    dy_z: Vec<f64>,
+    dy_w: f64,
+    dy_dw: f64,
+}
+
+impl SetpointOutput {
+    /// The functionals on `z = [xp; xc]` (`shadow`: `q = F xc`) or `z = [xp; xc; q]`, of size
+    /// `n`; `cpa = A_p' c_p`.
+    fn new(
+        plant: &StateSpace,
+        ctrl: &CtrlSs,
+        shadow: Option<&[f64]>,
+        cpa: &DVector<f64>,
+        n: usize,
+    ) -> SetpointOutput {
+        let (np, nc) = (plant.order(), ctrl.ac.nrows());
+        let (cp, dp) = (&plant.c, plant.d);
+        let ccbr = ctrl.cc.dot(&ctrl.br);
+        let cca = ctrl.ac.transpose() * &ctrl.cc;
+        // y_r = cc q + dr (cp xp + dp w);
+        // y_r' = cc (ac q + br y) + dr (cpa xp + cpb w + dp w')
+        // with q = F xc: cc q = (F cc) xc and cc ac q = (F ac' cc) xc
+        let mut y_z = vec![0.0; n];
+        let mut dy_z = vec![0.0; n];
+        for j in 0..np {
+            y_z[j] = ctrl.dr * cp[j];
+            dy_z[j] = ccbr * cp[j] + ctrl.dr * cpa[j];
+        }
+        for i in 0..nc {
+            let (at, f) = match shadow {
+                Some(f) => (np + i, f[i]),
+                None => (np + nc + i, 1.0),
+            };
+            y_z[at] = ctrl.cc[i] * f;
+            dy_z[at] = cca[i] * f;
+        }
+        SetpointOutput {
+            y_z,
+            y_w: ctrl.dr * dp,
+            dy_z,
+            dy_w: ccbr * dp + ctrl.dr * cp.dot(&plant.b),
+            dy_dw: ctrl.dr * dp,
+        }
+    }
+
+    /// The set-point error `1 - y_r` and `y_r`.
+    fn error_and_output(&self, z: &DVector<f64>, w: f64) -> (f64, f64) {
+        let y = self.y(z, w);
+        (1.0 - y, y)
+    }
+
+    fn y(&self, z: &DVector<f64>, w: f64) -> f64 {
+        dot(&self.y_z, z) + self.y_w * w
+    }
+
+    fn dy(&self, z: &DVector<f64>, w: f64, dw: f64) -> f64 {
+        dot(&self.dy_z, z) + self.dy_w * w + self.dy_dw * dw
+    }
+}
+
+/// `a . z`.
+fn dot(a: &[f64], z: &DVector<f64>) -> f64 {
+    a.iter().zip(z.iter()).map(|(a, b)| a * b).sum()
+}
+
+/// The factors `F` of `q = F xc` where a load run's set-point filter state `q`
+/// (`q' = ac q + br y`) is the controller's own state times a diagonal matrix: each mode
+/// decoupled (`ac` diagonal) with `br_i = f_i by_i`, or `br = f by` for one `f` (a
+/// one-degree-of-freedom controller, `f = -1`). `None`: the filter needs states of its own.
+fn setpoint_shadow(ctrl: &CtrlSs) -> Option<Vec<f64>> {
+    let nc = ctrl.ac.nrows();
+    let factor = |i: usize| -> Option<f64> {
+        if ctrl.by[i] != 0.0 {
+            Some(ctrl.br[i] / ctrl.by[i])
+        } else if ctrl.br[i] == 0.0 {
+            Some(0.0)
+        } else {
+            None
+        }
+    };
+    let diagonal = (0..nc).all(|i| (0..nc).all(|j| i == j || ctrl.ac[(i, j)] == 0.0));
+    if diagonal {
+        return (0..nc).map(factor).collect();
+    }
+    // one factor for all modes: br = f by exactly
+    let k = (0..nc).find(|&i| ctrl.by[i] != 0.0)?;
+    let f = ctrl.br[k] / ctrl.by[k];
+    (0..nc)
+        .all(|i| ctrl.br[i] == f * ctrl.by[i])
+        .then(|| vec![f; nc])
 }
 
 impl LoopSystem {
+    /// The loop's system; `setpoint_filter`: a delayed load run that also carries the
+    /// set-point response (see [`SetpointOutput`]).
+    #[allow(clippy::too_many_arguments)]
     fn assemble(
         plant: &StateSpace,
         ctrl: &CtrlSs,
@@ -667,10 +847,14 @@ impl LoopSystem {
         d_val: f64,
         noise_std: f64,
         dt: f64,
+        setpoint_filter: bool,
     ) -> Result<LoopSystem, SimError> {
         let np = plant.order();
         let nc = ctrl.ac.nrows();
-        let n = np + nc;
+        let wanted = setpoint_filter && delayed;
+        let shadow = if wanted { setpoint_shadow(ctrl) } else { None };
+        let nq = if wanted && shadow.is_none() { nc } else { 0 };
+        let n = np + nc + nq;
         let mut a = DMatrix::<f64>::zeros(n, n);
         a.view_mut((0, 0), (np, np)).copy_from(&plant.a);
         a.view_mut((np, np), (nc, nc)).copy_from(&ctrl.ac);
@@ -680,6 +864,16 @@ impl LoopSystem {
         for i in 0..nc {
             for j in 0..np {
                 a[(np + i, j)] += ctrl.by[i] * cp[j];
+            }
+        }
+        // the set-point filter, driven by y = cp xp + dp w
+        let q0 = np + nc;
+        if nq > 0 {
+            a.view_mut((q0, q0), (nq, nq)).copy_from(&ctrl.ac);
+            for i in 0..nq {
+                for j in 0..np {
+                    a[(q0 + i, j)] += ctrl.br[i] * cp[j];
+                }
             }
         }
         let m = 4;
@@ -694,6 +888,9 @@ impl LoopSystem {
         }
         if let Some(k) = ctrl.integrator {
             b[(np + k, 3)] = 1.0;
+        }
+        for i in 0..nq {
+            b[(q0 + i, 0)] = ctrl.br[i] * dp;
         }
         let den_alg = 1.0 - ctrl.dy * dp;
         let (a_run, b_run) = if delayed {
@@ -751,6 +948,11 @@ impl LoopSystem {
         let cpb_run: Vec<f64> = (0..b_used.ncols())
             .map(|jj| (0..np).map(|i| cp[i] * b_used[(i, jj)]).sum())
             .collect();
+        let cpa = plant.a.transpose() * cp;
+        let cpb = cp.dot(&plant.b);
+        let cca = ctrl.ac.transpose() * &ctrl.cc;
+        let ccbr = ctrl.cc.dot(&ctrl.br);
+        let sp = wanted.then(|| SetpointOutput::new(plant, ctrl, shadow.as_deref(), &cpa, n));
         Ok(LoopSystem {
             np,
             nc,
@@ -762,11 +964,12 @@ impl LoopSystem {
             half,
             cpa_run,
             cpb_run,
-            cpa: plant.a.transpose() * cp,
-            cpb: cp.dot(&plant.b),
-            cca: ctrl.ac.transpose() * &ctrl.cc,
-            ccbr: ctrl.cc.dot(&ctrl.br),
+            cpa,
+            cpb,
+            cca,
+            ccbr,
             ccby: ctrl.cc.dot(&ctrl.by),
+            sp,
         })
     }
 
@@ -963,6 +1166,36 @@ struct Metrics {
 }
 
 impl Metrics {
+    /// Update the peaks, the 90 % rise, the quiet test (`(threshold, slow, dt)`: |e| and
+    /// |de/dt| slow below `threshold` of the peak |e|) and the band with the error `e` and
+    /// output `y` at time `t` of a step of `input` to `r_val`.
+    fn track(
+        &mut self,
+        t: f64,
+        e: f64,
+        y: f64,
+        input: StepInput,
+        r_val: f64,
+        (threshold, slow, dt): (f64, f64, f64),
+    ) {
+        self.peak_e = self.peak_e.max(e.abs());
+        self.y_max = Some(self.y_max.map_or(y, |v: f64| v.max(y)));
+        if input == StepInput::Setpoint && self.rise90.is_none() && y >= 0.9 * r_val {
+            self.rise90 = Some(t);
+        }
+        // the slope test |de/dt| slow > threshold peak, without a division
+        let change = self.prev_e.map(|pe| (e - pe).abs()).unwrap_or(0.0);
+        if e.abs() > threshold * self.peak_e || change * slow > threshold * self.peak_e * dt {
+            self.last_violation = t;
+        }
+        let outside = match input {
+            StepInput::Setpoint => (y - r_val).abs() > 0.02,
+            StepInput::Load => e.abs() > 0.02 * self.peak_e,
+        };
+        self.end_inside = !outside;
+        self.prev_e = Some(e);
+    }
+
     /// A maximum of `y` inside a step (`y0`, `ym`, `y1` at its start, middle and end): the
     /// vertex of the parabola through them, so the overshoot does not depend on where the
     /// samples fall (nor on the step doubling).
@@ -1126,6 +1359,7 @@ impl Metrics {
 }
 
 /// Where a run ended.
+#[derive(Clone, Copy)]
 struct EndOfRun {
     t_end: f64,
     steps: usize,
@@ -1150,6 +1384,71 @@ struct StepRun<'p> {
     /// the length of the latest step (s)
     last_dt: f64,
     m: Metrics,
+    /// a load run's set-point response (see `SetpointOutput`)
+    sp: Option<SetpointTrack>,
+}
+
+/// The set-point response's metrics in a load run, and its error and slope at the latest step
+/// ends of the current level (for the step's growth).
+#[derive(Default)]
+struct SetpointTrack {
+    m: Metrics,
+    ends: Vec<(f64, f64)>,
+    ends_level: u32,
+    /// the error at the previous sample (the tail's slope)
+    prev_e: f64,
+}
+
+impl SetpointTrack {
+    /// The step from `t` of `dt` (at `level`) from state `z.0` to `z.1` with the delayed plant
+    /// input `coef` (its cubic over the step): the integrals, band, overshoot and step ends.
+    fn add_step(
+        &mut self,
+        o: &SetpointOutput,
+        (z, z_next): (&DVector<f64>, &DVector<f64>),
+        coef: &[f64; 4],
+        (t, dt): (f64, f64),
+        level: u32,
+    ) {
+        let wd1 = coef[1] + dt * (2.0 * coef[2] + 3.0 * dt * coef[3]);
+        let w1 = coef[0] + dt * (coef[1] + dt * (coef[2] + dt * coef[3]));
+        let e0 = 1.0 - o.y(z, coef[0]);
+        let e1 = 1.0 - o.y(z_next, w1);
+        let d0 = -o.dy(z, coef[0], coef[1]);
+        let d1 = -o.dy(z_next, w1, wd1);
+        let e_mid = 0.5 * (e0 + e1) + dt * (d0 - d1) / 8.0;
+        if !self.m.end_inside && e1.abs() <= 0.02 {
+            self.m.last_outside_band = t + band_exit(e0, e_mid, e1, 0.02, dt);
+        }
+        self.m.add_step(t, dt, (e0, e_mid, e1), Some((d0, d1)), 0);
+        self.m.peak_of_cubic(1.0 - e0, -d0, 1.0 - e1, -d1, dt);
+        self.push_end(level, (e0, d0), (e1, d1));
+    }
+
+    /// Keep the error and slope at the end of a step of `level` (after its start, where the
+    /// level changed), at most five.
+    fn push_end(&mut self, level: u32, start: (f64, f64), end: (f64, f64)) {
+        if self.ends.is_empty() || self.ends_level != level {
+            self.ends.clear();
+            self.ends.push(start);
+            self.ends_level = level;
+        }
+        if self.ends.len() == 5 {
+            self.ends.remove(0);
+        }
+        self.ends.push(end);
+    }
+}
+
+/// Whether the error, from its values and slopes at five step ends `h` apart, is one cubic
+/// over each of the two doubled steps: each doubled step's Hermite cubic meets the end
+/// between within `tol`.
+fn ends_are_cubic(e: &[(f64, f64)], h: f64, tol: f64) -> bool {
+    let one_cubic = |p: (f64, f64), mid: (f64, f64), q: (f64, f64)| {
+        let c = discretize::hermite(p.0, p.1, q.0, q.1, 2.0 * h);
+        (c[0] + h * (c[1] + h * (c[2] + h * c[3])) - mid.0).abs() <= tol
+    };
+    e.len() == 5 && one_cubic(e[0], e[1], e[2]) && one_cubic(e[2], e[3], e[4])
 }
 
 /// The step level of a run: steps of `2^level` base steps.
@@ -1267,8 +1566,19 @@ impl StepRun<'_> {
         }
     }
 
-    /// Record the sample and update the running metrics; true when the run ends here.
-    fn observe(&mut self, t: f64, k: usize, e: f64, y: f64, u_p: f64, e_before: f64) -> bool {
+    /// Record the sample and update the running metrics (`sp`: a load run's set-point error and
+    /// output at the sample); true when the run ends here.
+    #[allow(clippy::too_many_arguments)]
+    fn observe(
+        &mut self,
+        t: f64,
+        k: usize,
+        e: f64,
+        y: f64,
+        u_p: f64,
+        e_before: f64,
+        sp: Option<(f64, f64)>,
+    ) -> bool {
         let (s, r_val, dt) = (self.s, self.r_val, self.last_dt);
         if s.record {
             let tr = &mut self.m.trace;
@@ -1283,36 +1593,39 @@ impl StepRun<'_> {
             Some(pu) => m.tv += (u_p - pu).abs(),
             None => m.tv += u_p.abs(),
         }
-        m.peak_e = m.peak_e.max(e.abs());
         m.u_scale = m.u_scale.max(u_p.abs());
-        m.y_max = Some(m.y_max.map_or(y, |v: f64| v.max(y)));
-        if self.input == StepInput::Setpoint && m.rise90.is_none() && y >= 0.9 * r_val {
-            m.rise90 = Some(t);
-        }
-        // the slope test |de/dt| slow > threshold peak, without a division
-        let change = m.prev_e.map(|pe| (e - pe).abs()).unwrap_or(0.0);
+        m.prev_u = Some(u_p);
         let threshold = if s.screening {
             SCREENING_TOLERANCE
         } else {
             QUIET
         };
-        if e.abs() > threshold * m.peak_e || change * self.slow > threshold * m.peak_e * dt {
-            m.last_violation = t;
+        let quiet_test = (threshold, self.slow, dt);
+        m.track(t, e, y, self.input, r_val, quiet_test);
+        let mut last_violation = m.last_violation;
+        if let (Some(track), Some((e_sp, y_sp))) = (&mut self.sp, sp) {
+            track
+                .m
+                .track(t, e_sp, y_sp, StepInput::Setpoint, 1.0, quiet_test);
+            last_violation = last_violation.max(track.m.last_violation);
         }
-        let outside = match self.input {
-            StepInput::Setpoint => (y - r_val).abs() > 0.02,
-            StepInput::Load => e.abs() > 0.02 * m.peak_e,
-        };
-        m.end_inside = !outside;
-        m.prev_e = Some(e);
-        m.prev_u = Some(u_p);
-        let quiet = t - m.last_violation >= self.stretch;
+        let quiet = t - last_violation >= self.stretch;
         if (s.horizon.is_none() && quiet && t > self.stretch) || k >= self.max_steps {
-            m.settled = s.horizon.is_none() && quiet;
-            if m.settled {
-                m.add_tail(t, e, e_before, dt, self.slow, s.tise_power);
+            let settled = s.horizon.is_none() && quiet;
+            self.m.settled = settled;
+            if settled {
+                self.m.add_tail(t, e, e_before, dt, self.slow, s.tise_power);
+            }
+            if let (Some(track), Some((e_sp, _))) = (&mut self.sp, sp) {
+                track.m.settled = settled;
+                if settled {
+                    track.m.add_tail(t, e_sp, track.prev_e, dt, self.slow, 0);
+                }
             }
             return true;
+        }
+        if let (Some(track), Some((e_sp, _))) = (&mut self.sp, sp) {
+            track.prev_e = e_sp;
         }
         false
     }
@@ -1365,7 +1678,7 @@ impl StepRun<'_> {
             let recent = k >= 2 * h
                 && self.line.one_cubic(k - 2 * h, k - h, tol)
                 && self.line.one_cubic(k - h, k, tol);
-            if recent && self.delayed_fits(a, h, tol) {
+            if recent && self.delayed_fits(a, h, tol) && self.setpoint_smooth(st.level, rel) {
                 st.level += 1;
             }
             // after a refusal, four more steps at this level before the next try
@@ -1390,21 +1703,25 @@ impl StepRun<'_> {
         if st.at_level >= 4 && st.level < st.max_level {
             let h = (1i64 << st.level) as f64 * self.dt;
             let n = st.ends.len();
-            let one_cubic = |p: (f64, f64), mid: (f64, f64), q: (f64, f64)| {
-                let c = discretize::hermite(p.0, p.1, q.0, q.1, 2.0 * h);
-                (c[0] + h * (c[1] + h * (c[2] + h * c[3])) - mid.0).abs() <= tol
-            };
-            if n >= 5 {
-                let e = &st.ends[n - 5..];
-                if one_cubic(e[0], e[1], e[2]) && one_cubic(e[2], e[3], e[4]) {
-                    st.level += 1;
-                    st.ends.drain(..n - 1);
-                }
+            if n >= 5 && ends_are_cubic(&st.ends[n - 5..], h, tol) {
+                st.level += 1;
+                st.ends.drain(..n - 1);
             }
             st.at_level = 0;
         }
         st.at_level += 1;
         1 << st.level
+    }
+
+    /// Whether a load run's set-point error allows a step twice the level's: the latest four
+    /// steps at `level` are one cubic over each doubled step to within `rel` of its peak (the
+    /// set-point filter's fast modes show in `y_r`, not in the load run's `u`).
+    fn setpoint_smooth(&self, level: u32, rel: f64) -> bool {
+        self.sp.as_ref().is_none_or(|sp| {
+            let h = (1i64 << level) as f64 * self.dt;
+            sp.ends_level == level
+                && ends_are_cubic(&sp.ends, h, rel * sp.m.peak_e.max(f64::MIN_POSITIVE))
+        })
     }
 
     /// Whether a step of `h` ticks may read the delay line from tick `a` on: before the start it
@@ -1458,7 +1775,8 @@ impl StepRun<'_> {
                 t_end = t;
                 break;
             }
-            if self.observe(t, steps, e, smp.y, smp.u, prev_slope_e) {
+            let sp_now = sys.sp.as_ref().map(|o| o.error_and_output(&z, smp.w_plus));
+            if self.observe(t, steps, e, smp.y, smp.u, prev_slope_e, sp_now) {
                 t_end = t;
                 break;
             }
@@ -1550,6 +1868,9 @@ impl StepRun<'_> {
                     Some((d0, d1)) => self.m.peak_of_cubic(r_val - e, -d0, r_val - e_end, -d1, dt),
                     None => self.m.peak_inside(r_val - e, r_val - e_mid, r_val - e_end),
                 }
+            }
+            if let (Some(o), Some(track)) = (&sys.sp, &mut self.sp) {
+                track.add_step(o, (&z, &z_next), &coef, (t, dt), st.level);
             }
             std::mem::swap(&mut z, &mut z_next);
             n_prev = nk;

@@ -11,6 +11,7 @@ use loopstudio::analysis::{ise_parseval, StepInput};
 use loopstudio::controller::{Controller, Pid};
 use loopstudio::design::rules::{tune, Rule, TuneOptions, TuneOutcome};
 use loopstudio::model::Plant;
+use loopstudio::sim::simulate_load_and_setpoint;
 use loopstudio::{simulate, SimSettings};
 
 /// The loops: a controller spec or a rule tuned on the plant.
@@ -376,4 +377,107 @@ fn oscillating_errors_keep_their_absolute_integrals() {
         "{:?} against {p}",
         r.ise
     );
+}
+
+/// One load run carries the set-point response (`y_r = C_r y_d`, exact for any linear loop):
+/// on the loops above, a PID with set-point weights (`b = 0.5`, `c = 0`: the filter read from
+/// the controller's own modes), a one-degree-of-freedom rational controller (`q = -xc`) and a
+/// rational one with a prefilter (the filter with states of its own), each set-point metric
+/// agrees with the set-point run's and the set-point ISE with Parseval's, in about half the
+/// steps of the two runs.
+#[test]
+fn one_load_run_carries_the_setpoint_response() {
+    let mut loops: Vec<(&str, &str)> = LOOPS.to_vec();
+    loops.extend([
+        (
+            "pid:kc=0.7925,ti=0.8196,td=0.4359,n=10,b=0.5,c=0",
+            "exp(-s)/(s+1)",
+        ),
+        (
+            "pid:kc=0.005,ti=1,td=0.1,n=10,b=0.3,c=0.5",
+            "200*exp(-0.05s)/((s+1)*(0.5s+1))",
+        ),
+        (
+            "tf:(0.6*s+0.5)/(s*(0.1*s+1))",
+            "exp(-0.5s)/((s+1)*(0.3s+1))",
+        ),
+        (
+            "tf:(0.6*s+0.5)/(s*(0.1*s+1)),prefilter=1/(0.8*s+1)",
+            "exp(-0.5s)/((s+1)*(0.3s+1))",
+        ),
+    ]);
+    let s = SimSettings::default();
+    let (mut together, mut apart) = (0usize, 0usize);
+    for &(c, g) in &loops {
+        let g = Plant::parse(g).unwrap();
+        let c = controller(c, &g);
+        let (l, r) = simulate_load_and_setpoint(&c, &g, &s, true).unwrap();
+        let l_alone = simulate(&c, &g, StepInput::Load, &s).unwrap();
+        let r_alone = simulate(&c, &g, StepInput::Setpoint, &s).unwrap();
+        assert_eq!(l.steps, r.steps, "{g:?}: one run");
+        together += l.steps;
+        apart += l_alone.steps + r_alone.steps;
+        assert_eq!(r.input, StepInput::Setpoint);
+        assert!(r.stable && r.settled, "{g:?}");
+        assert_eq!(
+            r.total_variation, None,
+            "the load run's u is not the set-point run's"
+        );
+        let p = ise_parseval(&c, &g, StepInput::Setpoint).unwrap();
+        let pl = ise_parseval(&c, &g, StepInput::Load).unwrap();
+        let (ise, ise_l) = (r.ise.unwrap(), l.ise.unwrap());
+        assert!(
+            close(ise, p, 2e-6),
+            "{g:?}: set-point ISE {ise} against Parseval {p}"
+        );
+        assert!(
+            close(ise_l, pl, 2e-6),
+            "{g:?}: load ISE {ise_l} against Parseval {pl}"
+        );
+        let pairs = [
+            ("ISE", r.ise, r_alone.ise, 1e-6),
+            ("IAE", r.iae, r_alone.iae, 1e-5),
+            ("ITAE", r.itae, r_alone.itae, 1e-4),
+            ("settling", r.settling_time, r_alone.settling_time, 1e-4),
+            ("load IAE", l.iae, l_alone.iae, 1e-5),
+            ("load ITAE", l.itae, l_alone.itae, 1e-4),
+        ];
+        for (what, a, b, tol) in pairs {
+            let (a, b) = (a.unwrap(), b.unwrap());
+            assert!(close(a, b, tol), "{g:?}: {what} {a} against {b}");
+        }
+        let (o, o_alone) = (r.overshoot.unwrap(), r_alone.overshoot.unwrap());
+        assert!(
+            (o - o_alone).abs() <= 1e-6 * (1.0 + o_alone),
+            "{g:?}: overshoot {o} against {o_alone}"
+        );
+    }
+    println!("{together} steps together against {apart} apart");
+    assert!(
+        (together as f64) < 0.7 * apart as f64,
+        "{together} steps together against {apart} apart"
+    );
+}
+
+/// Settings a load run cannot carry the set-point response under (a fixed step, noise, a
+/// delay-free loop) give the two runs, exactly as simulated apart.
+#[test]
+fn without_a_shared_run_the_two_responses_are_simulated_apart() {
+    let g = Plant::parse("exp(-s)/(s+1)").unwrap();
+    let c = Controller::parse("pid:kc=0.7925,ti=0.8196,td=0.4359,n=10").unwrap();
+    let free = Plant::parse("1/((s+1)*(0.5s+1))").unwrap();
+    let fixed = SimSettings {
+        dt: Some(0.01),
+        ..Default::default()
+    };
+    let noisy = SimSettings {
+        noise_std: 0.01,
+        horizon: Some(30.0),
+        ..Default::default()
+    };
+    for (g, s) in [(&g, &fixed), (&g, &noisy), (&free, &SimSettings::default())] {
+        let (l, r) = simulate_load_and_setpoint(&c, g, s, true).unwrap();
+        assert_eq!(l, simulate(&c, g, StepInput::Load, s).unwrap());
+        assert_eq!(r, simulate(&c, g, StepInput::Setpoint, s).unwrap());
+    }
 }
