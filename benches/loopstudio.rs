@@ -5,6 +5,7 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use loopstudio::analysis::{analyze_loop, analyze_plant, ise_parseval, StepInput};
 use loopstudio::controller::Controller;
 use loopstudio::model::Plant;
+use loopstudio::sim::simulate_load_and_setpoint;
 use loopstudio::{simulate, SimSettings};
 
 fn foundation(c: &mut Criterion) {
@@ -36,6 +37,29 @@ fn foundation(c: &mut Criterion) {
                 black_box(&g),
                 StepInput::Load,
                 &SimSettings::default(),
+            )
+            .unwrap()
+        })
+    });
+    // the set-point step alone, and both steps from one load run (y_r = C_r y_d)
+    c.bench_function("sim/setpoint-step-to-settling/pid-n10-on-fopdt", |b| {
+        b.iter(|| {
+            simulate(
+                black_box(&pid),
+                black_box(&g),
+                StepInput::Setpoint,
+                &SimSettings::default(),
+            )
+            .unwrap()
+        })
+    });
+    c.bench_function("sim/load-and-setpoint-one-run/pid-n10-on-fopdt", |b| {
+        b.iter(|| {
+            simulate_load_and_setpoint(
+                black_box(&pid),
+                black_box(&g),
+                &SimSettings::default(),
+                true,
             )
             .unwrap()
         })

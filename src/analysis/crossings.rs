@@ -194,6 +194,27 @@ impl Factored {
         v
     }
 
+    /// `lim ln|L(jw)|` as `w -> 0+`: `+inf` with more poles than zeros at the origin, `-inf`
+    /// with more zeros, else `ln|k| + sum ln|z| - sum ln|p|` over the roots off the origin.
+    fn ln_mag_at_zero(&self) -> f64 {
+        let origin = |r: &[(f64, f64)]| r.iter().filter(|(a, b)| *a == 0.0 && *b == 0.0).count();
+        let net = origin(&self.poles) as i64 - origin(&self.zeros) as i64;
+        if net != 0 {
+            return if net > 0 {
+                f64::INFINITY
+            } else {
+                f64::NEG_INFINITY
+            };
+        }
+        let ln = |r: &[(f64, f64)]| -> f64 {
+            r.iter()
+                .filter(|(a, b)| *a != 0.0 || *b != 0.0)
+                .map(|(a, b)| a.hypot(*b).ln())
+                .sum()
+        };
+        self.ln_k + ln(&self.zeros) - ln(&self.poles)
+    }
+
     fn origin_poles(&self) -> usize {
         self.poles
             .iter()
@@ -350,8 +371,15 @@ fn gain_crossovers(
     } else {
         None // -inf
     };
-    // below the grid: monotone down to 0+
-    let low_end = lower_end(&fm, w_first, 0.0);
+    // below the grid: monotone down to 0+, so a crossover there only where the limit at 0+ is
+    // on the other side of 0 than the first grid point, or at 0 itself (|L(0)| = 1: the
+    // decade search then finds where rounding puts it, next to w = 0)
+    let ln_0 = fl.ln_mag_at_zero();
+    let low_end = if ln_0 * fm(w_first) <= 0.0 || ln_0.abs() <= 1e-9 {
+        lower_end(&fm, w_first, 0.0)
+    } else {
+        None
+    };
     if let Some(w) = low_end {
         gain.push((w, fl.value(w)));
     }
@@ -895,6 +923,31 @@ mod tests {
     /// never real: no phase crossing. e^{-s}/(s^2+16) = e^{-jw}/(16 - w^2) is real and negative
     /// at w = pi below the pole and at w = 2 pi m above it, with multipliers |16 - w^2|: pi and
     /// the first three beyond 16 - pi^2 are listed.
+    /// The limit of `ln|L|` at 0+ against the factored loop far below its grid (net origin
+    /// roots 0: the DC gain, here 3 * 2 / (5 * 4) and -2 * 7 / 0.5), and the infinities of an
+    /// integrator or a differentiator; the gain crossover below the grid is searched only where
+    /// that limit is on the other side of 0.
+    #[test]
+    fn the_magnitude_at_zero_frequency() {
+        for (expr, want) in [
+            ("3*(s+2)/((s+5)*(s^2+2*s+4))", (0.3f64).ln()),
+            ("-2*(s-7)*exp(-s)/(s+0.5)", (28.0f64).ln()),
+            ("s*(s+1)/(s*(s+3))", (1.0f64 / 3.0).ln()),
+        ] {
+            let fl = Factored::new(&open(expr)).unwrap();
+            let got = fl.ln_mag_at_zero();
+            assert!((got - want).abs() < 1e-12, "{expr}: {got} against {want}");
+            assert!((fl.ln_mag(1e-9) - want).abs() < 1e-8, "{expr}");
+        }
+        let fl = Factored::new(&open("2/(s^2*(s+1))")).unwrap();
+        assert_eq!(fl.ln_mag_at_zero(), f64::INFINITY);
+        let fl = Factored::new(&open("s/(s+1)")).unwrap();
+        assert_eq!(fl.ln_mag_at_zero(), f64::NEG_INFINITY);
+        // a differentiator with |L| > 1 at the grid's start falls through 1 below it
+        let cr = crossings(&open("1e6*s/(s+1)"));
+        assert!((cr.gain[0].0 - 1e-6).abs() < 1e-15, "{cr:?}");
+    }
+
     #[test]
     fn crossovers_beyond_the_grid_and_at_axis_poles() {
         let c = 1.0f64 + 1e-7;

@@ -18,6 +18,7 @@ pub mod scan;
 
 use crate::controller::Controller;
 use crate::model::{Plant, PlantClass, Tf, UnstableType};
+use crate::numeric::brent_min_from;
 pub use crossings::{crossings, Crossings};
 use num_complex::Complex64;
 pub use response::{simulate, ResponseError};
@@ -282,7 +283,8 @@ fn sensitivity_peaks(lp: &OpenLoop, sc: &Scan, cr: &Crossings) -> Peaks {
             .zip(&s_abs)
             .map(|(l, s)| -(l.norm() / s))
             .collect();
-    // grid minima refined by golden section in log w
+    // grid minima refined in log w by Brent's method from the grid point (about ten
+    // evaluations where golden section took 41, to the same figures)
     let refine_min = |vals: &[f64], f: &dyn Fn(f64) -> f64| -> (f64, f64) {
         let mut idx: Vec<usize> = (0..n)
             .filter(|&i| {
@@ -296,7 +298,7 @@ fn sensitivity_peaks(lp: &OpenLoop, sc: &Scan, cr: &Crossings) -> Peaks {
             let a = sc.w[i.saturating_sub(1)].ln();
             let b = sc.w[(i + 1).min(n - 1)].ln();
             let (x, v) = if b > a {
-                golden_min(|x| f(x.exp()), a, b, 40)
+                brent_min_from(|x| f(x.exp()), a, b, sc.w[i].ln(), vals[i], 1e-10)
             } else {
                 (sc.w[i].ln(), vals[i])
             };

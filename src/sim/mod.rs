@@ -1166,6 +1166,30 @@ struct Metrics {
 }
 
 impl Metrics {
+    /// The 2 % band over a step from `t` of `dt` (errors at its start, middle and end, the
+    /// slopes at the ends where known): where the error last enters `|e| <= band` inside it.
+    fn band_step(
+        &mut self,
+        t: f64,
+        dt: f64,
+        e: (f64, f64, f64),
+        slopes: Option<(f64, f64)>,
+        band: f64,
+    ) {
+        if e.2.abs() > band {
+            return;
+        }
+        // the Hermite basis of the slopes is at most 4/27 in size: no bump above this bound
+        if let Some((d0, d1)) = slopes {
+            if e.0.abs().max(e.2.abs()) + 4.0 / 27.0 * dt * (d0.abs() + d1.abs()) <= band {
+                return;
+            }
+        }
+        if let Some(x) = band_entry(&step_poly(e, slopes, dt), band) {
+            self.last_outside_band = t + x * dt;
+        }
+    }
+
     /// Update the peaks, the 90 % rise, the quiet test (`(threshold, slow, dt)`: |e| and
     /// |de/dt| slow below `threshold` of the peak |e|) and the band with the error `e` and
     /// output `y` at time `t` of a step of `input` to `r_val`.
@@ -1277,20 +1301,7 @@ impl Metrics {
             self.itae += dt / 6.0
                 * (t * e.abs() + 4.0 * (t + 0.5 * dt) * e_mid.abs() + (t + dt) * e_end.abs());
         } else {
-            // e(t + s dt) = p(s), s in [0, 1]
-            let p = match slopes {
-                Some((d0, d1)) => {
-                    let c = discretize::hermite(e, d0, e_end, d1, dt);
-                    [c[0], c[1] * dt, c[2] * dt * dt, c[3] * dt * dt * dt]
-                }
-                None => [
-                    e,
-                    4.0 * e_mid - 3.0 * e - e_end,
-                    2.0 * (e_end - 2.0 * e_mid + e),
-                    0.0,
-                ],
-            };
-            let (a0, a1) = abs_moments(&p);
+            let (a0, a1) = abs_moments(&step_poly((e, e_mid, e_end), slopes, dt));
             self.iae += dt * a0;
             self.itae += dt * (t * a0 + dt * a1);
         }
@@ -1417,9 +1428,8 @@ impl SetpointTrack {
         let d0 = -o.dy(z, coef[0], coef[1]);
         let d1 = -o.dy(z_next, w1, wd1);
         let e_mid = 0.5 * (e0 + e1) + dt * (d0 - d1) / 8.0;
-        if !self.m.end_inside && e1.abs() <= 0.02 {
-            self.m.last_outside_band = t + band_exit(e0, e_mid, e1, 0.02, dt);
-        }
+        self.m
+            .band_step(t, dt, (e0, e_mid, e1), Some((d0, d1)), 0.02);
         self.m.add_step(t, dt, (e0, e_mid, e1), Some((d0, d1)), 0);
         self.m.peak_of_cubic(1.0 - e0, -d0, 1.0 - e1, -d1, dt);
         self.push_end(level, (e0, d0), (e1, d1));
@@ -1848,9 +1858,7 @@ impl StepRun<'_> {
                 StepInput::Setpoint => 0.02,
                 StepInput::Load => 0.02 * self.m.peak_e,
             };
-            if !self.m.end_inside && e_end.abs() <= band {
-                self.m.last_outside_band = t + band_exit(e, e_mid, e_end, band, dt);
-            }
+            self.m.band_step(t, dt, (e, e_mid, e_end), slopes, band);
             self.m
                 .add_step(t, dt, (e, e_mid, e_end), slopes, self.s.tise_power);
             if let (false, Some((d0, d1))) = (sys.delayed, slopes) {
@@ -1890,25 +1898,66 @@ impl StepRun<'_> {
     }
 }
 
-/// Where inside a step of length `dt` the error, quadratic through `(0, e0)`, `(dt/2, em)` and
-/// `(dt, e1)`, enters the band `|e| <= band` (with `|e0| > band >= |e1|`).
-fn band_exit(e0: f64, em: f64, e1: f64, band: f64, dt: f64) -> f64 {
-    let q = |x: f64| {
-        // Lagrange form on the nodes 0, 1/2, 1
-        e0 * 2.0 * (x - 0.5) * (x - 1.0) - em * 4.0 * x * (x - 1.0) + e1 * 2.0 * x * (x - 0.5)
+/// The step's model of the error, `e(t + s dt) = p(s)` on `s in [0, 1]` (monomial
+/// coefficients): the cubic Hermite interpolant of the values and slopes at its ends, or the
+/// parabola through the start, middle and end.
+fn step_poly((e, e_mid, e_end): (f64, f64, f64), slopes: Option<(f64, f64)>, dt: f64) -> [f64; 4] {
+    match slopes {
+        Some((d0, d1)) => {
+            let c = discretize::hermite(e, d0, e_end, d1, dt);
+            [c[0], c[1] * dt, c[2] * dt * dt, c[3] * dt * dt * dt]
+        }
+        None => [
+            e,
+            4.0 * e_mid - 3.0 * e - e_end,
+            2.0 * (e_end - 2.0 * e_mid + e),
+            0.0,
+        ],
+    }
+}
+
+/// Where the step's error model `p` (see [`step_poly`]), inside the band `|p| <= band` at the
+/// step's end, last enters it: the fraction `s` of the step, or `None` when `|p|` stays inside
+/// all through the step. The last point outside is the start or an interior extremum (a bump
+/// over the band between two ends inside it counts, so the settling time does not depend on
+/// where the steps end); the entry after it is found by bisection.
+fn band_entry(p: &[f64; 4], band: f64) -> Option<f64> {
+    let at = |s: f64| p[0] + s * (p[1] + s * (p[2] + s * p[3]));
+    if at(1.0).abs() > band {
+        return None;
+    }
+    let mut last = (p[0].abs() > band).then_some(0.0);
+    let mut consider = |s: f64| {
+        if s > 0.0 && s < 1.0 && at(s).abs() > band && last.is_none_or(|l| s > l) {
+            last = Some(s);
+        }
     };
-    let target = band * e0.signum();
-    let (mut a, mut b) = (0.0, 1.0);
-    let fa = q(a) - target;
+    // the extrema: the roots of p' = 3 p3 s^2 + 2 p2 s + p1, without cancellation
+    let (qa, qb, qc) = (3.0 * p[3], 2.0 * p[2], p[1]);
+    if qa == 0.0 {
+        if qb != 0.0 {
+            consider(-qc / qb);
+        }
+    } else {
+        let disc = qb * qb - 4.0 * qa * qc;
+        if disc >= 0.0 {
+            let q = -0.5 * (qb + qb.signum() * disc.sqrt());
+            consider(q / qa);
+            if q != 0.0 {
+                consider(qc / q);
+            }
+        }
+    }
+    let (mut a, mut b) = (last?, 1.0);
     for _ in 0..60 {
         let m = 0.5 * (a + b);
-        if (q(m) - target) * fa > 0.0 {
+        if at(m).abs() > band {
             a = m;
         } else {
             b = m;
         }
     }
-    0.5 * (a + b) * dt
+    Some(0.5 * (a + b))
 }
 
 /// Row-major copies of the propagation matrices for the inner loop.
@@ -2123,6 +2172,33 @@ mod doubling_tests {
         m.peak_of_cubic(0.0, 1.0, 1.0, 1.0, 1.0);
         m.peak_of_cubic(1.0, -1.0, 1.0, 1.0, 1.0);
         assert_eq!(m.y_max, None);
+    }
+
+    /// The band entry on closed forms: `0.01 + 0.05 s (1 - s)` (both ends inside the 2 % band,
+    /// a bump to 0.0225 over it) enters at `s (1 - s) = 0.2`, `s = (1 + sqrt 0.2)/2`, and so does
+    /// its mirror image; `0.05 - 0.04 s` enters at 0.75; a cubic inside all through, or outside
+    /// at the end, has no entry.
+    #[test]
+    fn the_band_entry_counts_a_bump_between_ends_inside() {
+        let s_bump = 0.5 * (1.0 + 0.2f64.sqrt());
+        for p in [[0.01, 0.05, -0.05, 0.0], [-0.01, -0.05, 0.05, 0.0]] {
+            let s = band_entry(&p, 0.02).unwrap();
+            assert!((s - s_bump).abs() < 1e-14, "{p:?}: {s}");
+        }
+        assert!((band_entry(&[0.05, -0.04, 0.0, 0.0], 0.02).unwrap() - 0.75).abs() < 1e-14);
+        // 0.01 + 0.03 s^2 - 0.025 s^3: largest at s = 0.8, 0.01512 < 0.02
+        assert_eq!(band_entry(&[0.01, 0.0, 0.03, -0.025], 0.02), None);
+        assert_eq!(band_entry(&[0.01, 0.02, 0.0, 0.0], 0.02), None);
+        // a Hermite step: values 0.019 at both ends, slopes +-0.1 over dt = 1: the cubic
+        // 0.019 + 0.1 s - 0.1 s^2 peaks at 0.044
+        let mut m = Metrics::default();
+        m.band_step(3.0, 1.0, (0.019, 0.044, 0.019), Some((0.1, -0.1)), 0.02);
+        let want = 3.0 + 0.5 * (1.0 + 0.96f64.sqrt());
+        assert!(
+            (m.last_outside_band - want).abs() < 1e-12,
+            "{}",
+            m.last_outside_band
+        );
     }
 
     #[test]

@@ -481,3 +481,37 @@ fn without_a_shared_run_the_two_responses_are_simulated_apart() {
         assert_eq!(r, simulate(&c, g, StepInput::Setpoint, s).unwrap());
     }
 }
+
+/// A ringing set-point response whose third peak just reaches over the 2 % band (ZN on
+/// `exp(-0.08s)/((0.2812s+1)(s+1))`: |e| = 0.020027 at t = 2.268, and on a second loop 0.020048
+/// at 2.297) settles after that peak, wherever the steps end: a bump over the band between two
+/// step ends inside it counts (the settling time was 1.94 s and 2.01 s when only the ends were
+/// tested). Checked against a fixed step an eighth of the first, in one run and in the load
+/// run that carries the set-point response.
+#[test]
+fn a_bump_over_the_band_inside_a_step_counts_for_the_settling_time() {
+    for (g, after) in [
+        ("exp(-0.07999s)/((0.2812s+1)*(s+1))", 2.268),
+        ("exp(-0.05s)/((0.3089s+1)*(s+1))", 2.297),
+    ] {
+        let g = Plant::parse(g).unwrap();
+        let c = controller("zn-ultimate", &g);
+        let s = SimSettings::default();
+        let r = simulate(&c, &g, StepInput::Setpoint, &s).unwrap();
+        let (_, carried) = simulate_load_and_setpoint(&c, &g, &s, true).unwrap();
+        let fine = SimSettings {
+            dt: Some(r.dt / 8.0),
+            horizon: Some(r.horizon),
+            ..Default::default()
+        };
+        let f = simulate(&c, &g, StepInput::Setpoint, &fine).unwrap();
+        let want = f.settling_time.unwrap();
+        assert!(want > after, "{g:?}: {want}");
+        for got in [r.settling_time.unwrap(), carried.settling_time.unwrap()] {
+            assert!(
+                close(got, want, 2e-5),
+                "{g:?}: settling {got} against {want}"
+            );
+        }
+    }
+}
