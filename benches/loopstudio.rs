@@ -30,29 +30,29 @@ fn foundation(c: &mut Criterion) {
         let u = Plant::parse("exp(-0.4s)/(s-1)").unwrap();
         b.iter(|| analyze_plant(black_box(&u)).unwrap())
     });
-    c.bench_function("sim/load-step-to-settling/pid-n10-on-fopdt", |b| {
-        b.iter(|| {
-            simulate(
-                black_box(&pid),
-                black_box(&g),
-                StepInput::Load,
-                &SimSettings::default(),
-            )
-            .unwrap()
-        })
-    });
-    // the set-point step alone, and both steps from one load run (y_r = C_r y_d)
-    c.bench_function("sim/setpoint-step-to-settling/pid-n10-on-fopdt", |b| {
-        b.iter(|| {
-            simulate(
-                black_box(&pid),
-                black_box(&g),
-                StepInput::Setpoint,
-                &SimSettings::default(),
-            )
-            .unwrap()
-        })
-    });
+    // each step alone, and both from one load run (y_r = C_r y_d)
+    for (id, input) in [
+        (
+            "sim/load-step-to-settling/pid-n10-on-fopdt",
+            StepInput::Load,
+        ),
+        (
+            "sim/setpoint-step-to-settling/pid-n10-on-fopdt",
+            StepInput::Setpoint,
+        ),
+    ] {
+        c.bench_function(id, |b| {
+            b.iter(|| {
+                simulate(
+                    black_box(&pid),
+                    black_box(&g),
+                    input,
+                    &SimSettings::default(),
+                )
+                .unwrap()
+            })
+        });
+    }
     c.bench_function("sim/load-and-setpoint-one-run/pid-n10-on-fopdt", |b| {
         b.iter(|| {
             simulate_load_and_setpoint(

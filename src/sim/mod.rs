@@ -1168,6 +1168,7 @@ struct Metrics {
 impl Metrics {
     /// The 2 % band over a step from `t` of `dt` (errors at its start, middle and end, the
     /// slopes at the ends where known): where the error last enters `|e| <= band` inside it.
+    #[inline]
     fn band_step(
         &mut self,
         t: f64,
@@ -1193,6 +1194,7 @@ impl Metrics {
     /// Update the peaks, the 90 % rise, the quiet test (`(threshold, slow, dt)`: |e| and
     /// |de/dt| slow below `threshold` of the peak |e|) and the band with the error `e` and
     /// output `y` at time `t` of a step of `input` to `r_val`.
+    #[inline]
     fn track(
         &mut self,
         t: f64,
@@ -1280,6 +1282,7 @@ impl Metrics {
     /// Simpson's rule over one step for the error integrals; across a sign change of e, IAE and
     /// ITAE integrate `|e|` exactly for the step's model of e: the cubic Hermite interpolant of
     /// the values and slopes `slopes` at its ends, or the parabola through `e`, `e_mid`, `e_end`.
+    #[inline]
     fn add_step(
         &mut self,
         t: f64,
@@ -1413,6 +1416,7 @@ struct SetpointTrack {
 impl SetpointTrack {
     /// The step from `t` of `dt` (at `level`) from state `z.0` to `z.1` with the delayed plant
     /// input `coef` (its cubic over the step): the integrals, band, overshoot and step ends.
+    #[inline(never)]
     fn add_step(
         &mut self,
         o: &SetpointOutput,
