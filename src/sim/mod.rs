@@ -591,13 +591,10 @@ pub fn simulate_load_and_setpoint(
     closed_loop_stable: bool,
 ) -> Result<(SimResult, SimResult), SimError> {
     let plan = StepPlan::new(c, g, StepInput::Load, load)?;
-    if plan.carries_setpoint() {
-        if let (l, Some(r)) = plan.run_with(closed_loop_stable, true)? {
-            return Ok((l, r));
-        }
-        unreachable!("a plan that carries the set-point response returns it");
+    let (l, carried) = plan.run_with(closed_loop_stable, true)?;
+    if let Some(r) = carried {
+        return Ok((l, r));
     }
-    let l = plan.run(closed_loop_stable)?;
     let sp = SimSettings {
         record: false,
         ..load.clone()
