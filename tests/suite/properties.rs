@@ -46,3 +46,38 @@ proptest! {
         prop_assert!((1.0 + lp.eval(w) * k).norm() < 1e-8);
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    /// The set-point response a load run carries (`y_r = C_r y_d`) is the set-point run's, on
+    /// random delayed second-order plants (gains of either sign) under a damped PID with random
+    /// set-point weights, and its ISE is Parseval's.
+    #[test]
+    fn the_carried_setpoint_response_is_the_setpoint_runs(
+        k in 0.2f64..50.0, negative in any::<bool>(), tau in 0.05f64..10.0, theta in 0.02f64..4.0,
+        b in 0.0f64..1.0, c in 0.0f64..1.0, n in 5.0f64..20.0,
+    ) {
+        use loopstudio::analysis::{ise_parseval, StepInput};
+        use loopstudio::sim::{simulate_load_and_setpoint, SimSettings};
+        let k = if negative { -k } else { k };
+        let g = Plant::parse(&format!("{k}*exp(-{theta}s)/(({tau}s+1)*(s+1))")).unwrap();
+        // a conservative PID (lambda = 2 theta + 1): the loop is stable for every draw
+        let kc = (1.0 + tau) / (k * (2.0 * theta + 1.0 + theta));
+        let pid = Pid::ideal(kc, 1.0 + tau, tau / (1.0 + tau), n).unwrap();
+        let pid = Pid { b, c, ..pid };
+        let ctrl = Controller::Pid(pid);
+        let a = analyze_loop(&ctrl, &g).unwrap();
+        prop_assume!(a.closed_loop_stable);
+        let s = SimSettings::default();
+        let (_, r) = simulate_load_and_setpoint(&ctrl, &g, &s, true).unwrap();
+        let alone = loopstudio::simulate(&ctrl, &g, StepInput::Setpoint, &s).unwrap();
+        let p = ise_parseval(&ctrl, &g, StepInput::Setpoint).unwrap();
+        let close = |x: f64, y: f64, rel: f64| (x - y).abs() <= rel * y.abs().max(1e-12);
+        prop_assert!(close(r.ise.unwrap(), p, 3e-6), "ISE {} against Parseval {p}", r.ise.unwrap());
+        prop_assert!(close(r.iae.unwrap(), alone.iae.unwrap(), 2e-5));
+        prop_assert!((r.overshoot.unwrap() - alone.overshoot.unwrap()).abs() <= 1e-6);
+        prop_assert!(close(r.settling_time.unwrap(), alone.settling_time.unwrap(), 1e-4),
+            "settling {:?} against {:?}", r.settling_time, alone.settling_time);
+    }
+}
