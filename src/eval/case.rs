@@ -7,7 +7,7 @@ use crate::controller::{Controller, PidForm};
 use crate::design::optimal::{design, DesignStatus};
 use crate::design::rules::{tune, TuneOutcome};
 use crate::model::Plant;
-use crate::sim::{simulate_load_and_setpoint, SimSettings};
+use crate::sim::{simulate_load_and_setpoint, simulate_with_verdict, SimSettings, StepInput};
 use serde::{Deserialize, Serialize};
 
 /// One row: a controller on a case (or the plant alone), with every metric.
@@ -253,12 +253,29 @@ pub fn measure(case: &Case, c: &Controller, row: &mut Row, responses: bool) {
         record: responses,
         ..Default::default()
     };
-    // one run gives both where it can: y_r = C_r y_d (see `simulate_load_and_setpoint`)
-    if let Ok((l, r)) = simulate_load_and_setpoint(c, &case.plant, &rec, true) {
+    // one run gives both where it can: y_r = C_r y_d (see `simulate_load_and_setpoint`); where
+    // that fails, each step on its own, so the one that can be simulated is still reported
+    let (load, setpoint) = match simulate_load_and_setpoint(c, &case.plant, &rec, true) {
+        Ok((l, r)) => (Some(l), Some(r)),
+        Err(_) => (
+            simulate_with_verdict(c, &case.plant, StepInput::Load, &rec, true).ok(),
+            simulate_with_verdict(
+                c,
+                &case.plant,
+                StepInput::Setpoint,
+                &Default::default(),
+                true,
+            )
+            .ok(),
+        ),
+    };
+    if let Some(l) = load {
         row.iae_load = l.iae;
         row.ise_load = l.ise;
         row.itae_load = l.itae;
         row.load_response = l.trace.map(|tr| thin(&tr.t, &tr.y, 32));
+    }
+    if let Some(r) = setpoint {
         row.iae_setpoint = r.iae;
         row.ise_setpoint = r.ise;
         row.overshoot = r.overshoot;

@@ -564,7 +564,7 @@ impl<'a> StepPlan<'a> {
         let mut out = run.integrate();
         let stable = closed_loop_stable && !run.m.diverged;
         out.delay_neglected = self.delay_neglected;
-        let setpoint = run.sp.take().map(|mut sp| {
+        let setpoint = run.sp.take().filter(|sp| !sp.m.diverged).map(|mut sp| {
             let mut r = sp.m.result(StepInput::Setpoint, stable, 1.0, s, dt, out);
             // the load run's u is not the set-point response's
             r.total_variation = None;
@@ -583,7 +583,8 @@ impl<'a> StepPlan<'a> {
 /// from one run, the set-point response as `y_r = C_r y_d` (exact for any linear loop; see
 /// `SetpointOutput`), so its metrics carry the same accuracy as the load run's; its
 /// `total_variation` (of the set-point run's `u`, which that run does not have) is `None`.
-/// Any other loop or settings: two runs, as [`simulate_with_verdict`].
+/// Any other loop or settings, and a set-point response that diverges where the load response
+/// does not (an unstable prefilter): two runs, as [`simulate_with_verdict`].
 pub fn simulate_load_and_setpoint(
     c: &Controller,
     g: &Plant,
@@ -591,9 +592,14 @@ pub fn simulate_load_and_setpoint(
     closed_loop_stable: bool,
 ) -> Result<(SimResult, SimResult), SimError> {
     let plan = StepPlan::new(c, g, StepInput::Load, load)?;
-    let (l, carried) = plan.run_with(closed_loop_stable, true)?;
+    let carries = plan.carries_setpoint();
+    let (mut l, carried) = plan.run_with(closed_loop_stable, true)?;
     if let Some(r) = carried {
         return Ok((l, r));
+    }
+    if carries {
+        // the carried response diverged (the shared run stopped there): the load run alone
+        l = simulate_with_verdict(c, g, StepInput::Load, load, closed_loop_stable)?;
     }
     let sp = SimSettings {
         record: false,
@@ -1724,6 +1730,21 @@ impl StepRun<'_> {
         1 << st.level
     }
 
+    /// A load run's carried set-point error and output at the sample (state `z`, plant input
+    /// `w`); `Err` where it diverged (marked so): it can grow where the load response does not
+    /// (an unstable prefilter), and the shared run then ends for the caller to run the two apart.
+    fn setpoint_at_sample(&mut self, z: &DVector<f64>, w: f64) -> Result<Option<(f64, f64)>, ()> {
+        let (Some(o), Some(track)) = (&self.sys.sp, &mut self.sp) else {
+            return Ok(None);
+        };
+        let (e, y) = o.error_and_output(z, w);
+        if !e.is_finite() || y.abs() > 1e8 {
+            track.m.diverged = true;
+            return Err(());
+        }
+        Ok(Some((e, y)))
+    }
+
     /// Whether a load run's set-point error allows a step twice the level's: the latest four
     /// steps at `level` are one cubic over each doubled step to within `rel` of its peak (the
     /// set-point filter's fast modes show in `y_r`, not in the load run's `u`).
@@ -1786,7 +1807,10 @@ impl StepRun<'_> {
                 t_end = t;
                 break;
             }
-            let sp_now = sys.sp.as_ref().map(|o| o.error_and_output(&z, smp.w_plus));
+            let Ok(sp_now) = self.setpoint_at_sample(&z, smp.w_plus) else {
+                t_end = t;
+                break;
+            };
             if self.observe(t, steps, e, smp.y, smp.u, prev_slope_e, sp_now) {
                 t_end = t;
                 break;

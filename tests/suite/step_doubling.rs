@@ -515,3 +515,21 @@ fn a_bump_over_the_band_inside_a_step_counts_for_the_settling_time() {
         }
     }
 }
+
+/// A set-point response that diverges where the load response does not (an unstable prefilter
+/// `1/(s - 0.5)` on a stable loop): the shared run stops there and the two are simulated apart,
+/// so the load metrics are the load run's and the set-point run reports its divergence (found
+/// in review: the shared run had run on until its filter overflowed).
+#[test]
+fn a_diverging_carried_setpoint_response_falls_back_to_two_runs() {
+    let g = Plant::parse("exp(-0.5s)/((s+1)*(0.3s+1))").unwrap();
+    let c = Controller::parse("tf:(s+1)/s,prefilter=1/(s-0.5)").unwrap();
+    let s = SimSettings::default();
+    let (l, r) = simulate_load_and_setpoint(&c, &g, &s, true).unwrap();
+    let l_alone = simulate(&c, &g, StepInput::Load, &s).unwrap();
+    assert!(l_alone.stable && l_alone.settled);
+    assert_eq!(l, l_alone);
+    assert!(!r.stable, "{r:?}");
+    assert_eq!((r.ise, r.iae, r.settling_time), (None, None, None));
+    assert_eq!(r, simulate(&c, &g, StepInput::Setpoint, &s).unwrap());
+}
