@@ -753,18 +753,16 @@ struct SetpointOutput {
 
 impl SetpointOutput {
     /// The functionals on `z = [xp; xc]` (`shadow`: `q = F xc`) or `z = [xp; xc; q]`, of size
-    /// `n`; `cpa = A_p' c_p`.
+    /// `n`, with the loop's `cpa = A_p' c_p`, `cca = A_c' c_c` and `ccbr = c_c . b_r`.
     fn new(
         plant: &StateSpace,
         ctrl: &CtrlSs,
         shadow: Option<&[f64]>,
-        cpa: &DVector<f64>,
+        (cpa, cca, ccbr): (&DVector<f64>, &DVector<f64>, f64),
         n: usize,
     ) -> SetpointOutput {
         let (np, nc) = (plant.order(), ctrl.ac.nrows());
         let (cp, dp) = (&plant.c, plant.d);
-        let ccbr = ctrl.cc.dot(&ctrl.br);
-        let cca = ctrl.ac.transpose() * &ctrl.cc;
         // y_r = cc q + dr (cp xp + dp w);
         // y_r' = cc (ac q + br y) + dr (cpa xp + cpb w + dp w')
         // with q = F xc: cc q = (F cc) xc and cc ac q = (F ac' cc) xc
@@ -955,7 +953,8 @@ impl LoopSystem {
         let cpb = cp.dot(&plant.b);
         let cca = ctrl.ac.transpose() * &ctrl.cc;
         let ccbr = ctrl.cc.dot(&ctrl.br);
-        let sp = wanted.then(|| SetpointOutput::new(plant, ctrl, shadow.as_deref(), &cpa, n));
+        let sp = wanted
+            .then(|| SetpointOutput::new(plant, ctrl, shadow.as_deref(), (&cpa, &cca, ccbr), n));
         Ok(LoopSystem {
             np,
             nc,
@@ -1865,7 +1864,7 @@ impl StepRun<'_> {
                     if sys.delayed {
                         v[0] = w;
                     }
-                    let mut acc: f64 = sys.cpa_run.iter().zip(zz.iter()).map(|(a, b)| a * b).sum();
+                    let mut acc = dot(&sys.cpa_run, zz);
                     for (jj, &j) in sys.used.iter().enumerate() {
                         acc += sys.cpb_run[jj] * v[j];
                     }
@@ -1952,27 +1951,11 @@ fn band_entry(p: &[f64; 4], band: f64) -> Option<f64> {
         return None;
     }
     let mut last = (p[0].abs() > band).then_some(0.0);
-    let mut consider = |s: f64| {
-        if s > 0.0 && s < 1.0 && at(s).abs() > band && last.is_none_or(|l| s > l) {
+    slope_sign_changes(p, |s| {
+        if at(s).abs() > band && last.is_none_or(|l| s > l) {
             last = Some(s);
         }
-    };
-    // the extrema: the roots of p' = 3 p3 s^2 + 2 p2 s + p1, without cancellation
-    let (qa, qb, qc) = (3.0 * p[3], 2.0 * p[2], p[1]);
-    if qa == 0.0 {
-        if qb != 0.0 {
-            consider(-qc / qb);
-        }
-    } else {
-        let disc = qb * qb - 4.0 * qa * qc;
-        if disc >= 0.0 {
-            let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-            consider(q / qa);
-            if q != 0.0 {
-                consider(qc / q);
-            }
-        }
-    }
+    });
     let (mut a, mut b) = (last?, 1.0);
     for _ in 0..60 {
         let m = 0.5 * (a + b);
@@ -2049,6 +2032,32 @@ impl Flat {
     }
 }
 
+/// The interior extrema of the cubic `p(s) = sum p_j s^j` on `(0, 1)`: the simple roots of
+/// `p' = 3 p3 s^2 + 2 p2 s + p1` there (a double root is no extremum), without cancellation,
+/// each passed to `at`.
+fn slope_sign_changes(p: &[f64; 4], mut at: impl FnMut(f64)) {
+    let (qa, qb, qc) = (3.0 * p[3], 2.0 * p[2], p[1]);
+    let mut inside = |s: f64| {
+        if s > 0.0 && s < 1.0 {
+            at(s);
+        }
+    };
+    if qa == 0.0 {
+        if qb != 0.0 {
+            inside(-qc / qb);
+        }
+    } else {
+        let disc = qb * qb - 4.0 * qa * qc;
+        if disc > 0.0 {
+            let q = -0.5 * (qb + qb.signum() * disc.sqrt());
+            inside(q / qa);
+            if q != 0.0 {
+                inside(qc / q);
+            }
+        }
+    }
+}
+
 /// `int_0^1 |p(s)| ds` and `int_0^1 s |p(s)| ds` for the cubic `p(s) = sum p_j s^j`: the
 /// polynomial's own integrals between its roots in (0, 1), each root found by Newton's method
 /// safeguarded by bisection on a monotone piece (between the roots of `p'`).
@@ -2057,30 +2066,13 @@ fn abs_moments(p: &[f64; 4]) -> (f64, f64) {
     let slope = |s: f64| p[1] + s * (2.0 * p[2] + 3.0 * s * p[3]);
     let int0 = |s: f64| s * (p[0] + s * (p[1] / 2.0 + s * (p[2] / 3.0 + s * p[3] / 4.0)));
     let int1 = |s: f64| s * s * (p[0] / 2.0 + s * (p[1] / 3.0 + s * (p[2] / 4.0 + s * p[3] / 5.0)));
-    // the monotone pieces of p on [0, 1]: the roots of p' = qa s^2 + qb s + qc inside
-    let (qa, qb, qc) = (3.0 * p[3], 2.0 * p[2], p[1]);
+    // the monotone pieces of p on [0, 1]
     let mut knots = [0.0, 1.0, 1.0, 1.0];
     let mut nk = 1;
-    let mut add_knot = |s: f64| {
-        if s > 0.0 && s < 1.0 {
-            knots[nk] = s;
-            nk += 1;
-        }
-    };
-    if qa == 0.0 {
-        if qb != 0.0 {
-            add_knot(-qc / qb);
-        }
-    } else {
-        let disc = qb * qb - 4.0 * qa * qc;
-        if disc > 0.0 {
-            let q = -0.5 * (qb + qb.signum() * disc.sqrt());
-            add_knot(q / qa);
-            if q != 0.0 {
-                add_knot(qc / q);
-            }
-        }
-    }
+    slope_sign_changes(p, |s| {
+        knots[nk] = s;
+        nk += 1;
+    });
     knots[..nk].sort_by(f64::total_cmp);
     knots[nk] = 1.0;
     let mut roots = [0.0; 5];
