@@ -158,7 +158,9 @@ proptest! {
     ) {
         let td: f64 = format!("{:.3e}", ratio * ti).parse().unwrap();
         let form_key = match form { PidForm::Ideal => String::new(), f => format!(",form={}", f.as_str()) };
-        let typed = format!("pid:kc={kc},ti={ti},td={td},n={n}{form_key},b={b}");
+        // b = 1 is the default, which the writer leaves out (a draw near 1 rounds to it)
+        let b_key = if b == 1.0 { String::new() } else { format!(",b={b}") };
+        let typed = format!("pid:kc={kc},ti={ti},td={td},n={n}{form_key}{b_key}");
         let c = Controller::parse(&typed).unwrap();
         let spec = round_trip(&c)?;
         if form != PidForm::Series {
